@@ -1,0 +1,78 @@
+"""Cost of contact logging (ms per 20 Hz control step = 25 substeps) and synthesis (ms per episode second).
+
+Run: python bench/bench_audio.py
+Scenes are raw MuJoCo (no robosuite): a box dropped on a table, and 64 beads poured into a cup
+that stands on the table (10-70+ active contacts per substep once they settle).
+"""
+from __future__ import annotations
+
+import time
+
+import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+import mujoco
+import numpy as np
+
+from fino_sim.sensors.audio import RobotSoundLog, synthesize
+from fino_sim.sensors.contacts import ContactLogger
+
+SUBSTEPS = 25  # 2 ms physics steps per 20 Hz control step
+
+
+def bead_scene(n_beads: int = 64) -> tuple[mujoco.MjModel, dict]:
+    walls = "".join(
+        f'<geom type="box" size="{sx} {sy} .04" pos="{px} {py} .045" mass=".04"/>'
+        for sx, sy, px, py in ((.045, .004, 0, .041), (.045, .004, 0, -.041), (.004, .045, .041, 0), (.004, .045, -.041, 0)))
+    beads = "".join(
+        f'<body name="bead{i}" pos="{-.02 + .012 * (i % 4):.3f} {-.02 + .012 * ((i // 4) % 4):.3f} {.12 + .012 * (i // 16):.3f}">'
+        f'<freejoint/><geom type="sphere" size=".0045" mass=".0005" condim="1" solref=".004 1"/></body>'
+        for i in range(n_beads))
+    xml = f"""<mujoco><option timestep="0.002" solver="CG" cone="elliptic"/><worldbody>
+      <geom type="plane" size="1 1 .1"/>
+      <body name="cup" pos="0 0 0"><freejoint/><geom type="box" size=".045 .045 .005" pos="0 0 .005" mass=".1"/>{walls}</body>
+      {beads}</worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    mats = {0: "table", 1: "ceramic"}
+    mats.update({b: "bead" for b in range(2, m.nbody)})
+    return m, mats
+
+
+def bench_logging(seconds: float = 4.0) -> None:
+    m, mats = bead_scene()
+    d = mujoco.MjData(m)
+    logger = ContactLogger(m, mats, rng=np.random.default_rng(0))
+    steps = int(seconds / (SUBSTEPS * m.opt.timestep))
+    t_phys = t_log = 0.0
+    ncon = []
+    for _ in range(steps):
+        for _ in range(SUBSTEPS):
+            t0 = time.perf_counter()
+            mujoco.mj_step(m, d)
+            t1 = time.perf_counter()
+            logger.record(d)
+            t2 = time.perf_counter()
+            t_phys += t1 - t0
+            t_log += t2 - t1
+            ncon.append(d.ncon)
+    log = logger.to_arrays()
+    print(f"contact logging: {1e3 * t_log / steps:.2f} ms per control step ({SUBSTEPS} substeps), "
+          f"physics {1e3 * t_phys / steps:.2f} ms; contacts per substep mean {np.mean(ncon):.0f} "
+          f"max {max(ncon)}; {log.n_impacts} impacts, {log.n_slides} slide samples in {seconds:.0f} s")
+    return log
+
+
+def bench_synthesis(log, seconds: float = 10.0, repeats: int = 3) -> None:
+    robot = RobotSoundLog()
+    for k in range(int(seconds * 20)):
+        t = k * 0.05
+        robot.append(t, 0.4 * np.abs(np.sin(np.arange(7) + t)), 0.05 if 3 < t < 3.5 else 0.0)
+    best = np.inf
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        audio, events = synthesize(log, robot, seconds, np.random.default_rng(r))
+        best = min(best, time.perf_counter() - t0)
+    print(f"synthesis: {1e3 * best / seconds:.1f} ms per episode second ({seconds:.0f} s episode, "
+          f"{log.n_impacts} impacts, {log.n_slides} slide samples, 7-joint robot log; best of {repeats})")
+
+
+if __name__ == "__main__":
+    bench_synthesis(bench_logging())

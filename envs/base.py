@@ -1,0 +1,396 @@
+"""The shared Gymnasium environment over a :class:`~fino_sim.envs.scene.FinoScene`.
+
+A task subclass supplies small hooks: ``_bodies`` / ``_markers`` (load scene), ``_initialize``
+(per-episode randomization from the seed), ``_expert`` (the scripted solver for this episode,
+failure injection included), ``_monitor`` (per-step failure-event detectors) and ``_evaluate``
+(goal check -> named booleans, final failure events).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from fino_sim.config import MODES, ROBOTS, CROP_BOX, SensorConfig, check_choice, check_mode
+from fino_sim.failures import FailureSpec
+from fino_sim.policies.base import down
+
+from .physics import DropMonitor, runaway, touching
+from .scene import TABLE_TOP_Z, FinoScene
+
+#: Where the working arm works (world x, y): in front of Baxter's right arm, reachable by Panda too.
+WORKSPACE = np.array([0.02, -0.15])
+#: Head camera: above and behind the table on the robot side, looking down at the workspace.
+#: Ready pose of the gripper between episodes.
+HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1], TABLE_TOP_Z + 0.2])
+HEAD_CAM_POS = np.array([-0.52, -0.15, 1.62])
+HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
+
+
+def look_at(pos, target) -> np.ndarray:
+    f = np.asarray(target, float) - pos
+    f /= np.linalg.norm(f)
+    right = np.cross(f, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, f)
+    return np.concatenate([right, up])
+
+
+class FinoTaskEnv(gym.Env):
+    """Base class; see the task modules for each task's docstring."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    task_name = ""
+    solver: str | None = None
+    table_rgba = (0.93, 0.93, 0.91, 1.0)
+    horizon_s = 16.0
+
+    def __init__(self, task: str | None = None, robot: str = "Baxter", size: int = 224, fps: float = 10.0,
+                 render: bool = True, depth_noise: bool = True, arm_camera: bool = False, audio: bool = True,
+                 render_mode: str | None = None):
+        if task is not None and task != self.task_name:
+            raise ValueError(f"{type(self).__name__} is task {self.task_name!r}, got task={task!r}")
+        check_choice("robot", robot, ROBOTS)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.robot = robot
+        self.sensors = SensorConfig(size=size, fps=fps, depth_noise=depth_noise, arm_camera=arm_camera, render=render)
+        self.use_audio = audio
+        self.render_mode = render_mode
+        self.metadata = dict(self.metadata, render_fps=fps)
+        self.scene = FinoScene(robot, self._bodies(), self._markers(), (HEAD_CAM_POS, look_at(HEAD_CAM_POS, HEAD_CAM_TARGET)),
+                               solver=self.solver)
+        self.dt = self.scene.control_timestep
+        self._setup_robot()
+        self._home_robot()
+        h, w = self.sensors.resolution
+        self._frame_shape = (h, w)
+        self._camera = None
+        self._arm_camera = None
+        lo = np.array([-0.5, -0.7, TABLE_TOP_Z - 0.05, -math.pi, -math.pi, -math.pi, -1.0], np.float32)
+        hi = np.array([0.45, 0.4, TABLE_TOP_Z + 0.6, math.pi, math.pi, math.pi, 1.0], np.float32)
+        self.action_space = spaces.Box(lo, hi, dtype=np.float32)
+        obs = {
+            "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
+            "depth": spaces.Box(0, 65535, (h, w), np.uint16),
+            "proprio": spaces.Box(-np.inf, np.inf, (len(self._arm_qpos) + len(self._grip_qpos),), np.float32),
+        }
+        if arm_camera:
+            obs["arm_rgb"] = spaces.Box(0, 255, (h, w, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs)
+        self.failure: FailureSpec | None = None
+        self.expert = None
+
+    # --- robot plumbing ---------------------------------------------------------------------
+    def _setup_robot(self):
+        r = self.scene.robots[0]
+        self._r = r
+        m = self.scene.sim.model
+        self._arm_qpos = np.array(r._ref_joint_pos_indexes[: len(r._ref_joint_pos_indexes) // len(r.arms)] if len(r.arms) > 1 else r._ref_joint_pos_indexes)
+        self._grip_qpos = np.array(r._ref_gripper_joint_pos_indexes["right"])
+        g = r.gripper["right"]
+        finger_geoms = [m.geom_name2id(n) for k in ("left_finger", "right_finger", "left_fingerpad", "right_fingerpad")
+                        for n in g.important_geoms[k]]
+        self.finger_bodies = np.unique(m.geom_bodyid[finger_geoms])
+        self.left_finger_bodies = np.unique(m.geom_bodyid[[m.geom_name2id(n) for n in g.important_geoms["left_finger"] + g.important_geoms["left_fingerpad"]]])
+        self.right_finger_bodies = np.unique(m.geom_bodyid[[m.geom_name2id(n) for n in g.important_geoms["right_finger"] + g.important_geoms["right_fingerpad"]]])
+        robot_root = m.body_name2id(r.robot_model.root_body)
+        self.robot_bodies = np.array([b for b in range(m.nbody) if self._is_descendant(m, b, robot_root)])
+        self.eef_site = r.eef_site_id["right"]
+        split = r._action_split_indexes
+        self._act_arm = slice(*split["right"])
+        self._act_grip = slice(*split["right_gripper"])
+        self._act_left = slice(*split["left"]) if "left" in split else None
+        self._act_left_grip = slice(*split["left_gripper"]) if "left_gripper" in split else None
+
+    def _home_robot(self, seconds: float = 3.0) -> None:
+        """Drive the arm once to a ready pose (gripper down above the workspace) and make that
+        the reset configuration, so every episode starts from rest in the same pose."""
+        from scipy.spatial.transform import Rotation, Slerp
+
+        self.scene.reset()
+        d = self.scene.sim.data
+        p0 = self.eef_pos()
+        r0 = Rotation.from_matrix(d.site_xmat[self.eef_site].reshape(3, 3))
+        slerp = Slerp([0, 1], Rotation.concatenate([r0, down()]))
+        self._left_park = self._left_park_pose() if self._act_left is not None else None
+        n = int(seconds / self.dt)
+        for k in range(n):
+            a = min(1.0, k / (0.6 * n))
+            act = np.concatenate([p0 + (HOME - p0) * a, slerp(a).as_rotvec(), [-1.0]])
+            self.scene.advance(self._full_action(act))
+        self._r.init_qpos = d.qpos[self._r._ref_joint_pos_indexes].copy()
+
+    @staticmethod
+    def _is_descendant(m, b, root) -> bool:
+        while b > 0:
+            if b == root:
+                return True
+            b = m.body_parentid[b]
+        return b == root
+
+    def eef_pos(self) -> np.ndarray:
+        return self.scene.sim.data.site_xpos[self.eef_site].copy()
+
+    def _full_action(self, action: np.ndarray) -> np.ndarray:
+        a = np.zeros(self.scene.action_dim)
+        a[self._act_arm] = action[:6]
+        a[self._act_grip] = action[6]
+        if self._act_left is not None:
+            a[self._act_left] = self._left_park
+            a[self._act_left_grip] = -1.0
+        return a
+
+    # --- task hooks -----------------------------------------------------------------------------
+    def _bodies(self):
+        raise NotImplementedError
+
+    def _markers(self):
+        return []
+
+    def _initialize(self, rng: np.random.Generator) -> dict:
+        raise NotImplementedError
+
+    def _expert(self, rng: np.random.Generator):
+        raise NotImplementedError
+
+    def _monitor(self, t: float) -> None:
+        """Per control step: update the task's failure-event detectors."""
+
+    def _evaluate(self) -> tuple[dict[str, bool], list[dict]]:
+        raise NotImplementedError
+
+    # --- Gymnasium API --------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        failure = options.get("failure")
+        if isinstance(failure, dict):
+            failure = FailureSpec.from_dict(failure)
+        if failure is not None:
+            check_mode(self.task_name, failure.mode)
+        self.failure = failure
+        rng = self.np_random
+        self.scene.rng = np.random.default_rng(int(rng.integers(2**63)))  # robosuite samplers draw from env.rng
+        self.scene.reset()
+        sim = self.scene.sim
+        self._t0 = sim.data.time
+        self.events: list[dict] = []
+        self.randomization = self._randomize_common(rng)
+        self.randomization.update(self._initialize(rng))
+        sim.forward()
+        self._left_park = self._left_park_pose() if self._act_left is not None else None
+        self.injection = None
+        if failure is not None:
+            self.injection = {"mode": failure.mode, "severity": failure.severity, **failure.magnitude(self.task_name), "start": None}
+        self.expert = self._expert(rng)
+        self._obs_rng = np.random.default_rng(int(rng.integers(2**63)))
+        self._next_frame = 0.0
+        self.frames, self.depths, self.arm_frames, self.stamps = [], [], [], []
+        self.proprio_log, self.action_log, self.step_times = [], [], []
+        self.invalid_reason = None
+        self.done = False
+        self._start_sensors(rng)
+        self._capture(force=True)
+        return self._obs(), self._info()
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != (7,):
+            raise ValueError(f"action must have shape (7,) = [x, y, z, rotvec(3), gripper], got {action.shape}")
+        if self.done:
+            raise RuntimeError("step() called after the episode ended; call reset()")
+        self.scene.advance(self._full_action(action))
+        t = self.time
+        self.action_log.append(action.copy())
+        self.proprio_log.append(self._proprio())
+        self.step_times.append(t)
+        self._after_step(t)
+        reason = runaway(self.scene.sim.data)
+        if reason is not None:
+            self.invalid_reason = f"invalid at t={t:.2f}s: {reason}"
+        self._monitor(t)
+        self._capture()
+        expert_done = self.expert is not None and self.expert.done
+        terminated = bool(expert_done or self.invalid_reason is not None)
+        truncated = bool(not terminated and t >= self.horizon_s)
+        info = self._info()
+        reward = 0.0
+        if terminated or truncated:
+            self.done = True
+            info.update(self.outcome())
+            reward = float(info["label"] == 0) if info["label"] is not None else 0.0
+        return self._obs(), reward, terminated, truncated, info
+
+    def render(self):
+        return self.frames[-1] if self.frames else np.zeros((*self._frame_shape, 3), np.uint8)
+
+    def close(self):
+        for cam in (self._camera, self._arm_camera):
+            if cam is not None:
+                cam.close()
+        self._camera = self._arm_camera = None
+        self.scene.close()
+
+    # --- expert convenience -----------------------------------------------------------------------
+    def expert_action(self) -> np.ndarray:
+        """The scripted expert's next action (the rollout uses this as the robot's program)."""
+        a = self.expert.act(self.eef_pos())
+        if self.injection is not None and self.injection["start"] is None and "inject" in self.expert.marks:
+            self.injection["start"] = round(self.expert.marks["inject"], 4)
+        return a
+
+    @property
+    def time(self) -> float:
+        return round(float(self.scene.sim.data.time - self._t0), 6)
+
+    @property
+    def phase(self) -> str:
+        return self.expert.phase if self.expert is not None else "approach"
+
+    # --- outcome ----------------------------------------------------------------------------------
+    def outcome(self) -> dict[str, Any]:
+        """Label from physics: failure types observed (earliest first), onset, near miss, invalid."""
+        if self.invalid_reason is not None:
+            return {"label": None, "failure_types": [], "onset": None, "near_miss": False, "invalid": True,
+                    "invalid_reason": self.invalid_reason, "goal": {}}
+        goal, final_events = self._evaluate()
+        events = sorted(self.events + final_events, key=lambda e: e["time"])
+        types = []
+        for e in events:
+            if e["type"] not in types:
+                types.append(e["type"])
+        label = int(bool(types))
+        onset = round(float(events[0]["time"]), 4) if events else None
+        return {"label": label, "failure_types": types, "onset": onset,
+                "near_miss": bool(self.failure is not None and label == 0), "invalid": False,
+                "invalid_reason": None, "goal": goal, "failure_events": events}
+
+    # --- internals ----------------------------------------------------------------------------------
+    def _randomize_common(self, rng) -> dict:
+        m = self.scene.sim.model
+        out = {}
+        tint = rng.uniform(-0.04, 0.02, 3)
+        table_geoms = [i for i in range(m.ngeom) if (m.geom_id2name(i) or "").startswith("table_visual")]
+        for i in table_geoms:
+            m.geom_matid[i] = -1
+            m.geom_rgba[i] = np.clip(np.array(self.table_rgba) + np.r_[tint, 0], 0, 1)
+        if not hasattr(self, "_light_nominal"):
+            self._light_nominal = (m.light_diffuse.copy(), m.light_pos.copy())
+        k = rng.uniform(0.75, 1.15)
+        m.light_diffuse[:] = np.clip(self._light_nominal[0] * k, 0, 1)
+        m.light_pos[:] = self._light_nominal[1] + rng.uniform(-0.3, 0.3, self._light_nominal[1].shape)
+        out["light_scale"] = round(float(k), 4)
+        out["table_tint"] = [round(float(v), 4) for v in tint]
+        return out
+
+    def _left_park_pose(self):
+        d = self.scene.sim.data
+        r = self._r
+        site = r.eef_site_id["left"]
+        from scipy.spatial.transform import Rotation
+        pos = d.site_xpos[site].copy()
+        if not hasattr(self, "_left_park_pos"):
+            self._left_park_pos = pos + [-0.1, 0.2, 0.1]  # out of the head camera's crop
+        pos = self._left_park_pos
+        return np.concatenate([pos, Rotation.from_matrix(d.site_xmat[site].reshape(3, 3)).as_rotvec()])
+
+    def _proprio(self) -> np.ndarray:
+        q = self.scene.sim.data.qpos
+        return np.concatenate([q[self._arm_qpos], q[self._grip_qpos]]).astype(np.float32)
+
+    def _start_sensors(self, rng):
+        """Sensors are created on first use (rendering contexts) and re-seeded every episode."""
+        if self.sensors.render and self._camera is None:
+            from fino_sim.sensors.camera import RGBDCamera, make_fast
+            m, d = self.scene.sim.model._model, self.scene.sim.data._data
+            make_fast(m)
+            h, w = self._frame_shape
+            crop = CROP_BOX if self.sensors.size == 224 else None
+            self._camera = RGBDCamera(m, d, "head", h, w, crop=crop, noise=self.sensors.depth_noise)
+            if self.sensors.arm_camera:
+                self._arm_camera = RGBDCamera(m, d, self._arm_camera_name(), h, w, noise=False)
+        if self._camera is not None:
+            from fino_sim.sensors.camera import jitter_camera
+            self.randomization["camera_jitter"] = jitter_camera(self.scene.sim.model._model, "head", rng)
+
+    def _arm_camera_name(self) -> str:
+        m = self.scene.sim.model
+        names = [m.camera_id2name(i) for i in range(m.ncam)]
+        hand = [n for n in names if n and "right" in n and "eye_in_hand" in n] or [n for n in names if n and "eye_in_hand" in n]
+        if not hand:
+            raise ValueError(f"robot {self.robot} has no wrist camera; cameras: {names}")
+        return hand[0]
+
+    def _capture(self, force: bool = False):
+        t = self.time
+        if not force and t + 1e-9 < self._next_frame:
+            return
+        self._next_frame += 1.0 / self.sensors.fps
+        self.stamps.append(t)
+        if self._camera is None:
+            return
+        rgb, depth = self._camera.render(self._obs_rng if self.sensors.depth_noise else None)
+        self.frames.append(rgb)
+        self.depths.append(depth)
+        if self._arm_camera is not None:
+            self.arm_frames.append(self._arm_camera.render(None)[0])
+
+    def _after_step(self, t: float) -> None:
+        """Hook for per-step sensor logging (audio)."""
+
+    def _obs(self) -> dict:
+        h, w = self._frame_shape
+        obs = {
+            "rgb": self.frames[-1] if self.frames else np.zeros((h, w, 3), np.uint8),
+            "depth": self.depths[-1] if self.depths else np.zeros((h, w), np.uint16),
+            "proprio": self._proprio(),
+        }
+        if self.sensors.arm_camera:
+            obs["arm_rgb"] = self.arm_frames[-1] if self.arm_frames else np.zeros((h, w, 3), np.uint8)
+        return obs
+
+    def _info(self) -> dict:
+        return {"time": self.time, "phase": self.phase, "events": list(self.events),
+                "invalid": self.invalid_reason is not None, "invalid_reason": self.invalid_reason}
+
+    # --- shared detectors ------------------------------------------------------------------------------
+    def _contacts_of(self, body_id: int) -> np.ndarray:
+        m, d = self.scene.sim.model._model, self.scene.sim.data._data
+        return touching(m, d, np.array([body_id]))
+
+    def _finger_contact(self, body_id: int) -> tuple[bool, bool]:
+        """(held by the fingers, touching anything that is not the gripper)."""
+        c = self._contacts_of(body_id)
+        fingers = np.isin(c, self.finger_bodies)
+        return bool(fingers.any()), bool((~np.isin(c, self.robot_bodies)).any())
+
+    def _set_box(self, name: str, half, mass: float, rgba, friction: float) -> None:
+        """Per-episode size, mass, colour and friction of a one-box body (no recompiling)."""
+        m = self.scene.sim.model._model
+        b = self.scene.body_ids[name]
+        g = int(m.body_geomadr[b])
+        half = np.asarray(half, float)
+        m.geom_size[g] = half
+        m.geom_rbound[g] = float(np.linalg.norm(half))
+        m.geom_aabb[g] = np.r_[0.0, 0.0, 0.0, half]
+        m.geom_rgba[g] = rgba
+        m.geom_friction[g, 0] = friction
+        m.body_mass[b] = mass
+        a, bb, c = 2 * half
+        m.body_inertia[b] = mass / 12 * np.array([bb * bb + c * c, a * a + c * c, a * a + bb * bb])
+
+    def _rest_time(self, settle) -> float:
+        """When an object ended where it is: its last motion, or the robot's release if later."""
+        release = [t for t, stage, _ in self.expert.stage_log if stage == "release"]
+        return round(max(settle.last_motion, release[0] if release else 0.0), 4)
+
+    def _drop_update(self, monitor: DropMonitor, name: str, t: float) -> None:
+        held, other = self._finger_contact(monitor.body)
+        n_before = len(monitor.events)
+        monitor.update(t, self.scene.body_pos(name)[2], held, other)
+        if len(monitor.events) > n_before:
+            self.events.append(monitor.events[-1] | {"body": name})

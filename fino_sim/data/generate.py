@@ -1,0 +1,425 @@
+"""``fino-sim generate``: plan, simulate and write a dataset; resumable and safe against ``kill -9``.
+
+Every episode is fully determined by (config, task, index): its seed and its injected failure
+come from ``numpy.random.SeedSequence([seed, task_index, index])`` (:func:`plan_episode`), its
+bag number from the plan (primary episodes are bags 1..n in index order; with ``twins`` each
+injected episode's clean twin gets bag n+1, n+2, ... in index order). Workers simulate and write
+into the staging area; the main process alone commits (moves into place) and rewrites the
+indexes, so a run killed at any moment and re-run ends with the same files as an
+uninterrupted run.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable, Optional, Sequence, Union
+
+import numpy as np
+
+from ..config import MODES, ROBOTS, TASKS, SensorConfig, check_choice, check_mode, check_task
+from ..failures import FailureSpec
+from . import layout, writer
+
+LOCK_FILE = ".generate.lock"
+#: Fields of GenerateConfig that change what is written; a resume must match them exactly.
+CONTENT_FIELDS = ("tasks", "n", "failure_rate", "modes", "severity", "seed", "robot", "size", "fps", "arm_camera", "twins")
+_TASK_INDEX = {t: i for i, t in enumerate(TASKS)}
+
+
+def _split(value) -> list[str]:
+    if isinstance(value, str):
+        return [v.strip() for v in value.split(",") if v.strip()]
+    return [str(v).strip() for v in value]
+
+
+def parse_severity(value) -> tuple[float, float]:
+    """``"lo:hi"`` (or one number, or a pair) -> (lo, hi) with 0 <= lo <= hi <= 1."""
+    try:
+        if isinstance(value, str):
+            parts = value.split(":")
+            if len(parts) not in (1, 2):
+                raise ValueError
+            lo, hi = float(parts[0]), float(parts[-1])
+        elif isinstance(value, (int, float)):
+            lo = hi = float(value)
+        else:
+            lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"severity must be 'lo:hi' with 0 <= lo <= hi <= 1 (e.g. '0.3:1.0'), got {value!r}") from None
+    if not (0.0 <= lo <= hi <= 1.0):
+        raise ValueError(f"severity range must satisfy 0 <= lo <= hi <= 1, got {value!r}")
+    return lo, hi
+
+
+@dataclass
+class GenerateConfig:
+    """Options of ``fino-sim generate`` (see the README). ``n`` counts planned episodes per task; twins come on top."""
+
+    tasks: Union[str, Sequence[str]] = "all"
+    n: int = 10
+    out: str = "data/sim"
+    failure_rate: float = 0.6
+    modes: Optional[Union[str, Sequence[str]]] = None     # None / "all": every mode each task supports
+    severity: Union[str, Sequence[float]] = "0.3:1.0"
+    seed: int = 0
+    workers: Optional[int] = None                         # None: os.cpu_count()
+    robot: str = "Baxter"
+    size: int = 224
+    fps: float = 10.0
+    arm_camera: bool = False
+    twins: bool = False
+    max_retries: int = 10                                  # invalid episodes retried with derived seeds
+
+    def __post_init__(self):
+        self.tasks = self._parse_tasks(self.tasks)
+        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
+            raise ValueError(f"n (episodes per task) must be a positive integer, got {self.n!r}")
+        self.n = int(self.n)
+        rate = float(self.failure_rate)
+        if not (0.0 <= rate <= 1.0):
+            raise ValueError(f"failure_rate must be in [0, 1], got {self.failure_rate!r}")
+        self.failure_rate = rate
+        self.severity = list(parse_severity(self.severity))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        self.seed = int(self.seed)
+        self.workers = (os.cpu_count() or 1) if self.workers is None else int(self.workers)
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers!r}")
+        check_choice("robot", self.robot, ROBOTS)
+        sensors = SensorConfig(size=self.size, fps=self.fps, arm_camera=self.arm_camera)
+        self.size, self.fps = int(sensors.size), float(sensors.fps)
+        self.arm_camera, self.twins = bool(self.arm_camera), bool(self.twins)
+        if int(self.max_retries) < 0:
+            raise ValueError(f"max_retries must be >= 0, got {self.max_retries!r}")
+        self.max_retries = int(self.max_retries)
+        self.modes = self._parse_modes(self.modes)
+        self.out = str(self.out)
+
+    @staticmethod
+    def _parse_tasks(value) -> list[str]:
+        names = _split(value)
+        if names == ["all"]:
+            return list(TASKS)
+        if not names:
+            raise ValueError(f"tasks must name at least one task or 'all'; valid tasks: {', '.join(TASKS)}")
+        for t in names:
+            check_task(t)
+        return [t for t in TASKS if t in names]   # canonical order: "pour,push" == "push,pour"
+
+    def _parse_modes(self, value) -> Optional[list[str]]:
+        if value is None or _split(value) in ([], ["all"]):
+            return None
+        modes = list(dict.fromkeys(_split(value)))
+        if len(self.tasks) == 1:
+            for m in modes:
+                check_mode(self.tasks[0], m)
+            return modes
+        valid = sorted({m for t in self.tasks for m in MODES[t]})
+        for m in modes:
+            if m not in valid:
+                raise ValueError(f"failure mode {m!r} is supported by none of the tasks {', '.join(self.tasks)}; valid modes: {', '.join(valid)}")
+        for t in self.tasks:
+            if not any(m in MODES[t] for m in modes):
+                raise ValueError(f"none of the modes {', '.join(modes)} applies to task {t!r}; valid modes for {t}: {', '.join(MODES[t])}")
+        return modes
+
+    def task_modes(self, task: str) -> list[str]:
+        """The modes injected into ``task``: the requested ones it supports (all of its modes by default)."""
+        return list(MODES[task]) if self.modes is None else [m for m in self.modes if m in MODES[task]]
+
+    def to_dict(self) -> dict:
+        """What dataset.json records: every field except ``out`` (where it lives) and ``workers`` (per run)."""
+        return {k: v for k, v in asdict(self).items() if k not in ("out", "workers")}
+
+    def content_dict(self) -> dict:
+        d = asdict(self)
+        return {k: d[k] for k in CONTENT_FIELDS}
+
+
+# ----------------------------------------------------------------------------- plan
+def _seed_sequence(config: GenerateConfig, task: str, index: int, attempt: int = 0) -> np.random.SeedSequence:
+    key = [config.seed, _TASK_INDEX[task], index] + ([attempt] if attempt else [])
+    return np.random.SeedSequence(key)
+
+
+def episode_seed(config: GenerateConfig, task: str, index: int, attempt: int = 0) -> int:
+    """The simulator seed of episode ``index`` of ``task``; ``attempt`` > 0 derives the retry seeds."""
+    return int(_seed_sequence(config, task, index, attempt).generate_state(1)[0])
+
+
+def _draw_failure(config: GenerateConfig, task: str, index: int) -> Optional[FailureSpec]:
+    rng = np.random.default_rng(_seed_sequence(config, task, index).spawn(1)[0])
+    inject, pick, severity = rng.random(), rng.random(), rng.uniform(*config.severity)
+    modes = config.task_modes(task)
+    if inject >= config.failure_rate or not modes:
+        return None
+    return FailureSpec(modes[min(int(pick * len(modes)), len(modes) - 1)], round(float(severity), 4))
+
+
+def plan_task(config: GenerateConfig, task: str) -> list[dict]:
+    """The plan of every episode of ``task``: index, bag, seed, failure, twin_bag (None without twins)."""
+    check_task(task)
+    plans, next_twin = [], config.n + 1
+    for index in range(config.n):
+        failure = _draw_failure(config, task, index)
+        twin_bag = None
+        if config.twins and failure is not None:
+            twin_bag, next_twin = next_twin, next_twin + 1
+        plans.append({"task": task, "index": index, "bag": index + 1, "seed": episode_seed(config, task, index),
+                      "failure": failure, "twin_bag": twin_bag})
+    return plans
+
+
+def plan_episode(config: GenerateConfig, task: str, index: int) -> dict:
+    """The plan of one episode (``seed``, ``failure``, ``bag``, ``twin_bag``): enough to regenerate it alone."""
+    if not (0 <= int(index) < config.n):
+        raise ValueError(f"episode index must be in [0, {config.n}) for n={config.n}, got {index!r}")
+    return plan_task(config, task)[int(index)]
+
+
+# ----------------------------------------------------------------------------- one job (runs in a worker)
+def _default_episode_fn():
+    from ..rollout import run_episode
+    return run_episode
+
+
+def run_job(job: dict, root: str, episode_fn: Optional[Callable], episode_kwargs: dict, max_retries: int) -> list[dict]:
+    """Simulate one planned episode (and its twin), retrying invalid ones, and stage the bags in ``job['stage']``.
+
+    Retry ``k`` uses seed ``episode_seed(..., attempt=k)`` for both the episode and its twin, so
+    the pair always shares its seed. Returns the staged meta records.
+    """
+    fn = episode_fn or _default_episode_fn()
+    task, failure, twin_bag = job["task"], FailureSpec.from_dict(job["failure"]), job["twin_bag"]
+    invalid = []
+    for attempt in range(max_retries + 1):
+        seed = job["seed"] if attempt == 0 else job["retry_seeds"][attempt - 1]
+        episode = fn(task, seed, failure=failure, **episode_kwargs)
+        twin = None
+        if not episode.invalid and twin_bag is not None:
+            twin = fn(task, seed, failure=None, **episode_kwargs)
+        bad = episode if episode.invalid else twin if twin is not None and twin.invalid else None
+        if bad is None:
+            break
+        invalid.append({"seed": int(seed), "reason": bad.invalid_reason, "twin": bad is twin})
+    else:
+        raise RuntimeError(f"{task} episode {job['index']} (bag {job['bag']}) was invalid {max_retries + 1} times in a row: {invalid}")
+    for ep in (episode, twin):
+        if ep is not None and ep.task != task:
+            raise ValueError(f"episode_fn returned an episode of task {ep.task!r} for task {task!r}")
+    extra = {"index": job["index"], "plan_seed": job["seed"], "attempts": attempt + 1, "invalid_attempts": invalid}
+    staged = []
+    if job["bag"] in job["stage"]:
+        staged.append(writer.stage_episode(root, episode, job["bag"], twin_of=twin_bag, extra=extra))
+    if twin is not None and twin_bag in job["stage"]:
+        staged.append(writer.stage_episode(root, twin, twin_bag, twin_of=job["bag"], extra=extra))
+    return staged
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Die with the parent: a worker orphaned by ``kill -9`` must not keep writing into .staging."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # 1 = PR_SET_PDEATHSIG (Linux)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+    if os.getppid() != parent_pid:     # the parent died before prctl took effect
+        os._exit(1)
+
+
+# ----------------------------------------------------------------------------- generate
+def _lock(root: Path):
+    import fcntl
+
+    f = open(root / LOCK_FILE, "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        raise RuntimeError(f"another fino-sim generate is writing {root} (lock {root / LOCK_FILE} is held)") from None
+    return f
+
+
+def _check_existing(root: Path, config: GenerateConfig) -> dict:
+    """Refuse to resume into a dataset made with a different content config; return its dataset.json (or {})."""
+    info = writer.read_dataset_info(root)
+    if info is None:
+        if (root / layout.RGB_DIR).exists() or (root / layout.META_DIR).exists():
+            raise ValueError(f"{root} holds a dataset without {layout.DATASET_FILE}; refusing to write into it "
+                             "(it may be real data): choose an empty --out folder")
+        return {}
+    if info.get("schema_version") != layout.SCHEMA_VERSION:
+        raise ValueError(f"{root / layout.DATASET_FILE}: schema version {info.get('schema_version')!r}, this generator writes {layout.SCHEMA_VERSION}")
+    old = info.get("config") or {}
+    new = config.content_dict()
+    diff = [f"{k} (existing {old.get(k)!r}, requested {new[k]!r})" for k in CONTENT_FIELDS if old.get(k) != new[k]]
+    if diff:
+        raise ValueError(f"{root} was generated with a different config, so resuming would mix datasets; fields that differ: "
+                         f"{'; '.join(diff)}. Re-run with the original options or choose another --out.")
+    return info
+
+
+def _check_metas(metas: dict, plans: dict) -> None:
+    for (task, bag), meta in metas.items():
+        plan = plans.get((task, bag))
+        path = layout.meta_path("<out>", task, bag)
+        if plan is None:
+            raise ValueError(f"{path}: bag {bag} is not in the plan of this config")
+        extra = meta.get("extra") or {}
+        spec = None if plan["failure"] is None or plan["role"] == "clean" else plan["failure"].to_dict()
+        if extra.get("plan_seed") != plan["seed"] or meta.get("spec") != spec:
+            raise ValueError(f"{path}: was made from seed {extra.get('plan_seed')} spec {meta.get('spec')}, "
+                             f"the plan says seed {plan['seed']} spec {spec}; delete it to regenerate")
+
+
+def _jobs(config: GenerateConfig, metas: dict) -> tuple[list[dict], dict]:
+    """Jobs for every plan with a missing bag (interleaved across tasks), and {(task, bag): plan-with-role}."""
+    per_task = {t: plan_task(config, t) for t in config.tasks}
+    bags, jobs = {}, []
+    for t, plans in per_task.items():
+        for p in plans:
+            bags[(t, p["bag"])] = {**p, "role": "injected" if p["failure"] else "plain"}
+            if p["twin_bag"] is not None:
+                bags[(t, p["twin_bag"])] = {**p, "role": "clean"}
+    for index in range(config.n):
+        for t in config.tasks:
+            p = per_task[t][index]
+            stage = [b for b in (p["bag"], p["twin_bag"]) if b is not None and (t, b) not in metas]
+            if stage:
+                retry = [episode_seed(config, t, index, k) for k in range(1, config.max_retries + 1)]
+                jobs.append({**p, "failure": None if p["failure"] is None else p["failure"].to_dict(),
+                             "stage": stage, "retry_seeds": retry})
+    return jobs, bags
+
+
+def _disk_bytes(root: Path) -> int:
+    return sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+
+
+def generate(config: GenerateConfig, episode_fn: Optional[Callable] = None, progress: bool = True) -> dict:
+    """Generate (or resume) the dataset ``config`` describes; return a summary dict (see :func:`summary_line`).
+
+    ``episode_fn(task, seed, failure=..., robot=, size=, fps=, render=True, arm_camera=)`` makes
+    one Episode; the default is :func:`fino_sim.run_episode`. With ``workers > 1`` it must be
+    importable by name (it is sent to 'spawn' worker processes).
+    """
+    t0 = time.perf_counter()
+    root = Path(config.out)
+    root.mkdir(parents=True, exist_ok=True)
+    lock = _lock(root)
+    try:
+        return _generate_locked(config, root, episode_fn, progress, t0)
+    finally:
+        lock.close()
+
+
+def _generate_locked(config, root, episode_fn, progress, t0) -> dict:
+    info = _check_existing(root, config)
+    writer.clear_staging(root)
+    metas = writer.load_metas(root, config.tasks)
+    jobs, bags = _jobs(config, metas)
+    _check_metas(metas, bags)
+    writer.remove_partial(root, config.tasks)
+    run = {"started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "workers": config.workers,
+           "generated": 0, "retries": 0, "wall_s": 0.0, "finished": False}
+    runs = list(info.get("runs", [])) + [run]
+    header = {"config": config.to_dict(), "planned": {t: sum(1 for k in bags if k[0] == t) for t in config.tasks},
+              "complete": False, "runs": runs}
+    kept = len(metas)
+
+    def flush(final=False, changed=None):
+        run["wall_s"] = round(time.perf_counter() - t0, 3)
+        run["finished"] = final
+        header["complete"] = len(metas) == len(bags)
+        writer.write_indexes(root, metas, header, config.tasks, changed=changed)
+
+    flush()
+    bar = _progress_bar(len(bags), len(metas), progress)
+
+    def on_result(staged: list[dict]) -> None:
+        for meta in staged:
+            writer.commit_staged(root, meta["task"], meta["bag"])
+            metas[(meta["task"], meta["bag"])] = meta
+            run["generated"] += 1
+            if not writer.is_clean_twin(meta):   # a pair's retries count once
+                run["retries"] += int(meta["extra"]["attempts"]) - 1
+            flush(changed=(meta["task"],))
+            bar.update(1)
+        _postfix(bar, metas, run)
+
+    kwargs = {"robot": config.robot, "size": config.size, "fps": config.fps, "render": True, "arm_camera": config.arm_camera}
+    try:
+        if config.workers == 1 or len(jobs) <= 1:
+            for job in jobs:
+                on_result(run_job(job, str(root), episode_fn, kwargs, config.max_retries))
+        else:
+            _run_pool(jobs, root, episode_fn, kwargs, config, on_result)
+    finally:
+        bar.close()
+    flush(final=True)
+    writer.clear_staging(root)
+    return _summary(root, config, metas, bags, run, kept, time.perf_counter() - t0)
+
+
+def _run_pool(jobs, root, episode_fn, kwargs, config, on_result) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    import pickle
+
+    try:
+        pickle.dumps(episode_fn)
+    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        raise ValueError(f"episode_fn {episode_fn!r} cannot be sent to worker processes ({e}); "
+                         "use a module-level function or workers=1") from None
+    ctx = mp.get_context("spawn")   # not fork: MuJoCo/EGL contexts do not survive a fork
+    with ProcessPoolExecutor(max_workers=min(config.workers, len(jobs)), mp_context=ctx,
+                             initializer=_worker_init, initargs=(os.getpid(),)) as pool:
+        futures = [pool.submit(run_job, job, str(root), episode_fn, kwargs, config.max_retries) for job in jobs]
+        try:
+            for fut in as_completed(futures):
+                on_result(fut.result())
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+
+
+def _progress_bar(total: int, done: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=done, unit="ep", desc="generate", disable=not enabled, dynamic_ncols=True)
+
+
+def _postfix(bar, metas: dict, run: dict) -> None:
+    labels = [m["label"] for m in metas.values()]
+    bar.set_postfix({"success": labels.count(0), "failure": labels.count(1), "retries": run["retries"]}, refresh=False)
+
+
+def _summary(root, config, metas, bags, run, kept, wall) -> dict:
+    labels = [m["label"] for m in metas.values()]
+    disk = _disk_bytes(root)
+    return {
+        "out": str(root), "planned": len(bags), "complete": len(metas), "generated": run["generated"], "kept": kept,
+        "retries": run["retries"], "success": labels.count(0), "failure": labels.count(1),
+        "near_miss": sum(bool(m["near_miss"]) for m in metas.values()),
+        "per_task": writer.counts(metas.values(), config.tasks), "wall_s": round(wall, 3),
+        "episodes_per_min": round(60.0 * run["generated"] / wall, 2) if wall > 0 else math.nan,
+        "disk_bytes": disk, "bytes_per_episode": disk // max(len(metas), 1), "workers": config.workers,
+    }
+
+
+def summary_line(summary: dict) -> str:
+    """One line for the CLI: what was made, how fast, and where it is."""
+    mb = summary["bytes_per_episode"] / 1e6
+    return (f"{summary['complete']}/{summary['planned']} episodes complete ({summary['generated']} new, {summary['kept']} kept, "
+            f"{summary['retries']} invalid retried): {summary['success']} success / {summary['failure']} failure, "
+            f"{summary['near_miss']} near misses; {summary['wall_s']:.1f} s ({summary['episodes_per_min']:.1f} ep/min), "
+            f"{mb:.2f} MB/episode -> {summary['out']}")

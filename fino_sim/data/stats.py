@@ -1,0 +1,126 @@
+"""``fino-sim stats``: what a dataset holds (labels x failure types, lengths, onsets, near misses).
+
+A generated dataset is described from its meta files; a dataset without them (the real FAILURE
+data) from its annotation.txt files (labels and onsets only).
+"""
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from . import layout
+from .writer import LABEL_NAMES, is_clean_twin, load_metas
+
+_HIST_BINS = 8
+
+
+def _type_key(meta: dict) -> str:
+    """One key per episode: its failure types joined with '+', '-' when none."""
+    return "+".join(sorted(meta.get("failure_types") or [])) or "-"
+
+
+def _onsets(values: list[float]) -> Optional[dict]:
+    if not values:
+        return None
+    v = np.asarray(values, dtype=float)
+    hist, edges = np.histogram(v, bins=_HIST_BINS)
+    return {"n": len(v), "min": float(v.min()), "median": float(np.median(v)), "max": float(v.max()),
+            "hist": hist.tolist(), "edges": [round(float(e), 3) for e in edges]}
+
+
+def _task_stats(metas: list[dict]) -> dict:
+    labels = Counter(LABEL_NAMES[m["label"]] for m in metas)
+    by_type: dict[str, Counter] = {"success": Counter(), "failure": Counter()}
+    for m in metas:
+        by_type[LABEL_NAMES[m["label"]]][_type_key(m)] += 1
+    injected = [m for m in metas if m.get("injection") or m.get("spec")]
+    intent: dict[str, Counter] = {}
+    for m in metas:
+        intent.setdefault(m.get("intent") or "none", Counter())[LABEL_NAMES[m["label"]]] += 1
+    durations = [float(m["duration"]) for m in metas if m.get("duration") is not None]
+    frames = [int(m["n_frames"]) for m in metas if m.get("n_frames") is not None]
+    return {
+        "n": len(metas), "success": labels["success"], "failure": labels["failure"],
+        "by_label_type": {k: dict(sorted(c.items())) for k, c in by_type.items()},
+        "intent_outcome": {k: dict(c) for k, c in sorted(intent.items())},
+        "injected": len(injected), "near_miss": sum(bool(m.get("near_miss")) for m in metas),
+        "twins": sum(is_clean_twin(m) for m in metas),
+        "retries": sum(int((m.get("extra") or {}).get("attempts", 1)) - 1 for m in metas if not is_clean_twin(m)),
+        "mean_duration_s": float(np.mean(durations)) if durations else None,
+        "mean_frames": float(np.mean(frames)) if frames else None,
+        "onset": _onsets([float(m["onset"]) for m in metas if m["label"] == 1 and m.get("onset") is not None]),
+    }
+
+
+def _annotation_metas(root: Path) -> list[dict]:
+    """Minimal records from annotation.txt files (``name,label[,start]``) for data without meta files."""
+    out = []
+    for action in layout.ACTIONS:
+        path = layout.annotation_path(root, action)
+        if not path.is_file():
+            continue
+        for n, line in enumerate(path.read_text().splitlines()[1:], start=2):
+            cells = [c.strip() for c in line.split(",")]
+            if not line.strip():
+                continue
+            if len(cells) < 2 or not cells[0].isdigit() or cells[1] not in ("0", "1"):
+                raise ValueError(f"{path}:{n}: expected 'name,label[,start]' with a bag number and label 0/1, got {line!r}")
+            start = float(cells[2]) if len(cells) > 2 and cells[2] else -1.0
+            out.append({"task": action, "bag": int(cells[0]), "label": int(cells[1]), "onset": start if start >= 0 else None,
+                        "failure_types": [], "near_miss": False})
+    return out
+
+
+def dataset_stats(root) -> dict:
+    """Counts per task x label x failure type, mean length, onset distribution, near-miss share."""
+    root = Path(root)
+    metas = list(load_metas(root).values())
+    source = "meta"
+    if not metas:
+        metas, source = _annotation_metas(root), "annotation"
+    if not metas:
+        raise ValueError(f"{root}: no episodes found (neither meta/<action>/<bag>.json nor imgs_awb/<action>/annotation.txt)")
+    tasks = {t: _task_stats([m for m in metas if m["task"] == t]) for t in layout.ACTIONS if any(m["task"] == t for m in metas)}
+    total = _task_stats(metas)
+    total["near_miss_share"] = total["near_miss"] / total["injected"] if total["injected"] else None
+    return {"root": str(root), "source": source, "tasks": tasks, "total": total}
+
+
+def _fmt(x, spec=".2f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _types_text(row: dict) -> str:
+    fails = row["by_label_type"]["failure"]
+    return ", ".join(f"{k} {v}" for k, v in fails.items()) or "-"
+
+
+def format_stats(stats: dict) -> str:
+    """A plain-text report of :func:`dataset_stats`."""
+    t = stats["total"]
+    share = "-" if t["near_miss_share"] is None else f"{100 * t['near_miss_share']:.0f}%"
+    lines = [f"{stats['root']}: {t['n']} episodes, {t['success']} success / {t['failure']} failure; "
+             f"near misses {t['near_miss']}/{t['injected']} injected ({share}); twins {t['twins']}; invalid retries {t['retries']}"
+             + ("" if stats["source"] == "meta" else "  [from annotation.txt: no meta files]"),
+             "",
+             f"{'task':<8}{'n':>5}{'succ':>6}{'fail':>6}{'near':>6}  {'mean len':>14}  {'onset s min/med/max':>20}  failure types"]
+    for name, row in list(stats["tasks"].items()) + [("all", t)]:
+        o = row["onset"]
+        onset = "-" if o is None else f"{o['min']:.2f}/{o['median']:.2f}/{o['max']:.2f}"
+        length = f"{_fmt(row['mean_duration_s'], '.1f')} s {_fmt(row['mean_frames'], '.0f')} fr"
+        lines.append(f"{name:<8}{row['n']:>5}{row['success']:>6}{row['failure']:>6}{row['near_miss']:>6}  {length:>14}  {onset:>20}  {_types_text(row)}")
+    lines += ["", "intent -> outcome (success/failure):"]
+    for name, row in stats["tasks"].items():
+        cells = ", ".join(f"{k} {v.get('success', 0)}/{v.get('failure', 0)}" for k, v in row["intent_outcome"].items())
+        lines.append(f"  {name:<8}{cells}")
+    lines += ["", "onset histograms (failures):"]
+    for name, row in stats["tasks"].items():
+        o = row["onset"]
+        if o is None:
+            continue
+        bars = " ".join(f"{n}" for n in o["hist"])
+        lines.append(f"  {name:<8}[{o['edges'][0]:.2f} .. {o['edges'][-1]:.2f}] s, {len(o['hist'])} bins: {bars}")
+    return "\n".join(lines)

@@ -1,0 +1,309 @@
+"""Contact logging for audio: impacts and sliding contacts, vectorised over ``data.contact``.
+
+:class:`ContactLogger` is called after every physics substep. Per call it maps the active contacts
+to body pairs, computes each contact point's relative velocity from ``data.cvel`` (the com-based
+spatial velocity, taken about ``data.subtree_com`` of the body's kinematic root), and keeps per-pair
+state in dense arrays indexed by pair, so a substep costs a fixed handful of numpy calls.
+
+Impacts: a body pair that touches after being apart for more than ``apart_s`` with a normal
+approach speed above ``min_normal_speed``, or a pair already touching whose approach speed jumps
+above ``reimpact_speed`` (a new corner or face slapping down: a toppling box keeps touching the
+table while it falls over). Impulse J = (1 + e)·m_eff·|v_n| with m_eff = 1/(1/m1 + 1/m2), not
+MuJoCo's soft-contact force (which spreads an impact over ~10 steps); the body masses are MuJoCo's
+``body_invweight0`` (1/m for a free body, 0 for a body welded to the world).
+
+Slides: pairs touching at consecutive substeps whose mean tangential speed exceeds
+``min_slide_speed`` give one sample (time, pair, summed normal force, tangential speed).
+
+Timing: after ``mj_step`` the contacts and velocities describe the state at ``data.time - dt``;
+an impact's time is drawn uniformly inside the substep before that state (the contact began
+somewhere in it), using the ``rng`` passed in.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .audio import load_materials
+
+#: Curvature radius used for the Hertz pulse of geoms without one (box edges, mesh corners), m.
+EDGE_RADIUS_M = 0.005
+
+
+@dataclass
+class ContactLog:
+    """Everything the synthesizer needs, as plain arrays (index = MuJoCo body id)."""
+
+    body_names: list[str]
+    body_materials: list[str | None]
+    body_mass: np.ndarray            # kg, inf for bodies welded to the world
+    body_size: np.ndarray            # m, largest bounding radius among the body's geoms
+    timestep: float
+    impact_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    impact_body1: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    impact_body2: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    impact_speed: np.ndarray = field(default_factory=lambda: np.zeros(0))    # m/s normal approach
+    impact_impulse: np.ndarray = field(default_factory=lambda: np.zeros(0))  # N s
+    impact_mass: np.ndarray = field(default_factory=lambda: np.zeros(0))     # kg, m_eff
+    impact_radius: np.ndarray = field(default_factory=lambda: np.zeros(0))   # m, Hertz R_eff
+    impact_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    slide_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    slide_body1: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    slide_body2: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    slide_force: np.ndarray = field(default_factory=lambda: np.zeros(0))     # N, summed normal force
+    slide_speed: np.ndarray = field(default_factory=lambda: np.zeros(0))     # m/s, mean tangential
+
+    @property
+    def n_impacts(self) -> int:
+        return int(len(self.impact_time))
+
+    @property
+    def n_slides(self) -> int:
+        return int(len(self.slide_time))
+
+
+class ContactLogger:
+    """Log impacts and slides between bodies that have a material.
+
+    ``body_materials`` maps MuJoCo body ids to material names of ``assets/materials.json``;
+    contacts involving any other body are ignored (give robot links ``"robot"`` to hear them,
+    and the table ``"table"``; in a raw scene the floor plane belongs to body 0, the world).
+    """
+
+    def __init__(self, model: mujoco.MjModel, body_materials: dict[int, str], *,
+                 rng: np.random.Generator, apart_s: float = 0.02, min_normal_speed: float = 0.02,
+                 reimpact_speed: float = 0.1, reimpact_rise: float = 2.0,
+                 min_slide_speed: float = 0.005, after_step: bool = True):
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        for name, value in (("apart_s", apart_s), ("min_normal_speed", min_normal_speed),
+                            ("reimpact_speed", reimpact_speed), ("min_slide_speed", min_slide_speed)):
+            if not value >= 0:
+                raise ValueError(f"ContactLogger: {name} must be >= 0, got {value!r}")
+        if not reimpact_rise >= 1:
+            raise ValueError(f"ContactLogger: reimpact_rise must be >= 1, got {reimpact_rise!r}")
+        self.model = model
+        self.rng = rng
+        self.apart_s = float(apart_s)
+        self.min_normal_speed = float(min_normal_speed)
+        self.reimpact_speed = float(reimpact_speed)
+        self.reimpact_rise = float(reimpact_rise)
+        self.min_slide_speed = float(min_slide_speed)
+        self.dt = float(model.opt.timestep)
+        self._lag = self.dt if after_step else 0.0
+        self._elliptic = model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+        self._setup_bodies(body_materials)
+        self.reset()
+
+    # ---- setup -------------------------------------------------------------------------------
+    def _setup_bodies(self, body_materials: dict[int, str]) -> None:
+        m = self.model
+        table = load_materials()
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}" for b in range(m.nbody)]
+        mats: list[str | None] = [None] * m.nbody
+        for b, mat in body_materials.items():
+            if not (isinstance(b, (int, np.integer)) and 0 <= int(b) < m.nbody):
+                raise ValueError(f"body_materials: body id {b!r} is not in 0..{m.nbody - 1}")
+            if mat not in table:
+                raise ValueError(f"body_materials[{b}] ({names[int(b)]}): unknown material {mat!r}; "
+                                 f"valid: {', '.join(sorted(table))}")
+            mats[int(b)] = mat
+        self.body_names, self.body_materials = names, mats
+        # Compact index over bodies with a material; -1 = ignored.
+        self._cidx = np.full(m.nbody, -1, np.int64)
+        listed = sorted(int(b) for b in body_materials)
+        self._cidx[listed] = np.arange(len(listed))
+        self._cbody = np.asarray(listed, np.int64)
+        self._nc = max(len(listed), 1)
+        self._geom_body = np.asarray(m.geom_bodyid, np.int64)
+        self._geom_c = self._cidx[self._geom_body]
+        self._croot = np.asarray(m.body_rootid, np.int64)[self._cbody]
+        self._invw = np.asarray(m.body_invweight0[:, 0], np.float64).copy()
+        self._invw[np.asarray(m.body_weldid) == 0] = 0.0
+        e = np.array([table[x].restitution if x else 0.0 for x in mats])
+        self._restitution = e
+        self._geom_radius = self._radii()
+        static = np.asarray(m.body_weldid) == 0
+        self._body_mass = np.where(static, np.inf, np.asarray(m.body_mass, np.float64))
+        size = np.zeros(m.nbody)
+        np.maximum.at(size, self._geom_body, np.asarray(m.geom_rbound))
+        plane = np.asarray(m.geom_type) == mujoco.mjtGeom.mjGEOM_PLANE
+        size[self._geom_body[plane]] = np.maximum(size[self._geom_body[plane]], 1.0)
+        self._body_size = size
+
+    def _radii(self) -> np.ndarray:
+        m = self.model
+        gt, gs = np.asarray(m.geom_type), np.asarray(m.geom_size)
+        r = np.full(m.ngeom, EDGE_RADIUS_M)
+        round_ = np.isin(gt, [mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE,
+                              mujoco.mjtGeom.mjGEOM_CYLINDER])
+        r[round_] = gs[round_, 0]
+        ell = gt == mujoco.mjtGeom.mjGEOM_ELLIPSOID
+        r[ell] = gs[ell].min(axis=1)
+        r[gt == mujoco.mjtGeom.mjGEOM_PLANE] = np.inf
+        return r
+
+    def reset(self) -> None:
+        """Forget all pairs and logged events (start of a new episode)."""
+        n2 = self._nc * self._nc
+        self._last_seen = np.full(n2, -np.inf)
+        self._last_impact = np.full(n2, -np.inf)
+        self._prev_speed = np.zeros(n2)
+        self._t_last = -np.inf
+        self._buf: list[tuple] = []
+        self._views = None
+        self._imp: list[tuple] = []
+        self._slides: list[np.ndarray] = []
+
+    # ---- per substep: capture only; the pair logic runs vectorised over buffered substeps -------
+    def record(self, data: mujoco.MjData) -> None:
+        """Log the contacts of the state just simulated. Call right after every ``mj_step``."""
+        t = float(data.time) - self._lag
+        if t < self._t_last:
+            raise ValueError(f"ContactLogger.record: time went backwards ({t:.4f} s < {self._t_last:.4f} s); "
+                             "call reset() (or make a new logger) when the episode restarts")
+        self._t_last = t
+        if data.ncon == 0:
+            return
+        self._capture(data, t)
+        if len(self._buf) >= self.FLUSH_STEPS:
+            self._flush()
+
+    #: Buffered substeps processed together (two 20 Hz control steps).
+    FLUSH_STEPS = 50
+
+    def prime(self, data: mujoco.MjData) -> None:
+        """Mark the current contacts as already touching without logging them (objects at rest)."""
+        self._flush()
+        if data.ncon == 0:
+            return
+        t = float(data.time) - self._lag
+        self._capture(data, t)
+        self._flush(log=False)
+        self._t_last = max(self._t_last, t)
+
+    def _capture(self, data, t: float) -> None:
+        if self._views is None or self._views[0] is not data:
+            # cvel / subtree_com are fixed-size buffers of this MjData: keep the views.
+            self._views = (data, data.cvel, data.subtree_com)
+        _, cvel, com = self._views
+        c = data.contact
+        addr = c.efc_address
+        if data.nefc == 0:
+            fn = np.zeros(len(addr))
+        elif self._elliptic:
+            fn = data.efc_force[addr]
+        else:  # pyramidal: the normal force is the sum of the 2(dim-1) edge forces (condim 1: one row)
+            rows = np.maximum(2 * (c.dim - 1), 1)
+            j = np.arange(rows.max())
+            ok = j[None, :] < rows[:, None]
+            fn = np.where(ok, data.efc_force[np.where(ok, addr[:, None] + j, addr[:, None])], 0.0).sum(1)
+        self._buf.append((t, c.geom.copy(), c.pos.copy(), c.frame[:, :3].copy(), addr >= 0, fn,
+                          cvel[self._cbody], com[self._croot]))
+
+    def _flush(self, log: bool = True) -> None:
+        if not self._buf:
+            return
+        buf, self._buf = self._buf, []
+        counts = np.array([len(b[1]) for b in buf])
+        step = np.repeat(np.arange(len(buf)), counts)
+        times = np.array([b[0] for b in buf])
+        geom = np.concatenate([b[1] for b in buf])
+        cg = self._geom_c[geom]
+        keep = (cg[:, 0] >= 0) & (cg[:, 1] >= 0) & np.concatenate([b[4] for b in buf])
+        if not keep.any():
+            return
+        pos = np.concatenate([b[2] for b in buf])
+        nrm = np.concatenate([b[3] for b in buf])
+        fn = np.concatenate([b[5] for b in buf])
+        if not keep.all():
+            pos, nrm, fn, step, cg, geom = pos[keep], nrm[keep], fn[keep], step[keep], cg[keep], geom[keep]
+        # Point velocities v(p) = v + w x (p - c), from the com-based cvel [w, v] about c = subtree_com
+        # of the body's root; per body and substep, v0 = v - w x c is the velocity field at the origin.
+        body = np.concatenate([np.stack([b[6] for b in buf]), np.stack([b[7] for b in buf])], axis=2)
+        body = body.reshape(-1, 9)
+        w = body[:, :3]
+        v0 = body[:, 3:6] - np.cross(w, body[:, 6:])
+        fi = step * self._nc
+        i1, i2 = fi + cg[:, 0], fi + cg[:, 1]
+        dw = w[i2] - w[i1]
+        vrel = v0[i2] - v0[i1] + np.cross(dw, pos)
+        vn = np.einsum("ij,ij->i", vrel, nrm)              # normal points from geom1 to geom2
+        approach = -vn
+        vt = np.sqrt(np.maximum(np.einsum("ij,ij->i", vrel, vrel) - vn * vn, 0.0))
+        lo, hi = cg.min(1), cg.max(1)
+        key = lo * self._nc + hi
+        order = np.argsort(key * len(buf) + step, kind="stable")
+        gk = (key * len(buf) + step)[order]
+        starts = np.flatnonzero(np.r_[True, gk[1:] != gk[:-1]])
+        ends = np.r_[starts[1:], len(order)]
+        pair, gstep = key[order[starts]], step[order[starts]]
+        t = times[gstep]
+        app = np.maximum.reduceat(approach[order], starts)
+        fsum = np.add.reduceat(fn[order], starts)
+        vts = np.add.reduceat(vt[order], starts) / (ends - starts)
+        first = np.r_[True, pair[1:] != pair[:-1]]         # first group of its pair in this batch
+        last = np.r_[pair[1:] != pair[:-1], True]
+        t_prev = np.where(first, self._last_seen[pair], np.r_[-np.inf, t[:-1]])
+        s_prev = np.where(first, self._prev_speed[pair], np.r_[0.0, app[:-1]])
+        gap = t - t_prev
+        new = gap > self.apart_s + 0.5 * self.dt
+        s_prev = np.where(gap < 1.5 * self.dt, s_prev, 0.0)
+        self._last_seen[pair[last]] = t[last]
+        self._prev_speed[pair[last]] = app[last]
+        if not log:
+            return
+        cand = np.flatnonzero(np.where(new, app > self.min_normal_speed,
+                                       (app > self.reimpact_speed) & (app > self.reimpact_rise * s_prev)))
+        if len(cand):
+            self._impacts(cand[np.lexsort((pair[cand], gstep[cand]))], new, pair, t, app,
+                          order, starts, ends, approach, geom, pos)
+        slide = ~new & (vts > self.min_slide_speed) & (fsum > 0)
+        if slide.any():
+            k = pair[slide]
+            self._slides.append(np.stack([t[slide], self._cbody[k // self._nc], self._cbody[k % self._nc],
+                                          fsum[slide], vts[slide]]))
+
+    def _impacts(self, cand, new, pair, t, app, order, starts, ends, approach, geom, pos) -> None:
+        """Log candidate impacts in time order, enforcing the re-impact refractory time per pair."""
+        jitter = self.rng.uniform(0.0, self.dt, size=len(cand))
+        for g, dtj in zip(cand, jitter):
+            k = int(pair[g])
+            if not new[g] and t[g] - self._last_impact[k] <= self.apart_s:
+                continue
+            b1, b2 = self._cbody[k // self._nc], self._cbody[k % self._nc]
+            iw = self._invw[b1] + self._invw[b2]
+            if iw <= 0:  # two bodies welded to the world cannot impact
+                continue
+            self._last_impact[k] = t[g]
+            members = order[starts[g]:ends[g]]
+            best = members[np.argmax(approach[members])]
+            r1, r2 = self._geom_radius[geom[best, 0]], self._geom_radius[geom[best, 1]]
+            meff = 1.0 / iw
+            e = np.sqrt(self._restitution[b1] * self._restitution[b2])
+            v = float(app[g])
+            self._imp.append((max(t[g] - dtj, 0.0), int(b1), int(b2), v, (1.0 + e) * meff * v, meff,
+                              1.0 / (1.0 / r1 + 1.0 / r2), *pos[best]))
+
+    # ---- results -----------------------------------------------------------------------------
+    def to_arrays(self) -> ContactLog:
+        """The impacts (time-sorted) and slides collected so far."""
+        self._flush()
+        log = ContactLog(list(self.body_names), list(self.body_materials), self._body_mass.copy(),
+                         self._body_size.copy(), self.dt)
+        if self._imp:
+            a = np.asarray(sorted(self._imp), np.float64)
+            log.impact_time, log.impact_speed, log.impact_impulse = a[:, 0], a[:, 3], a[:, 4]
+            log.impact_body1, log.impact_body2 = a[:, 1].astype(np.int32), a[:, 2].astype(np.int32)
+            log.impact_mass, log.impact_radius, log.impact_pos = a[:, 5], a[:, 6], a[:, 7:10]
+        if self._slides:
+            s = np.concatenate(self._slides, axis=1)
+            log.slide_time, log.slide_force, log.slide_speed = s[0], s[3], s[4]
+            log.slide_body1, log.slide_body2 = s[1].astype(np.int32), s[2].astype(np.int32)
+        return log
+
+    @property
+    def log(self) -> ContactLog:
+        return self.to_arrays()

@@ -1,0 +1,270 @@
+"""Contact logging and audio synthesis on raw MuJoCo scenes (no robosuite): boxes and beads on a plane."""
+from __future__ import annotations
+
+import time
+
+import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+import librosa
+import mujoco
+import numpy as np
+import pytest
+from PIL import Image
+
+from fino_sim.sensors.audio import AudioConfig, RobotSoundLog, load_materials, synthesize, to_int16
+from fino_sim.sensors.audio_plot import plot_audio
+from fino_sim.sensors.contacts import ContactLogger
+
+FS = 16000
+SUBSTEPS = 25
+MATERIALS = ("wood", "hard_plastic", "soft_plastic", "cardboard", "ceramic", "metal", "table", "bead", "robot")
+
+
+def box_scene(height: float, tilt_deg=(0.0, 0.0), half=0.03, mass=0.2) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    xml = f"""<mujoco><option timestep="0.002" cone="elliptic" impratio="20"/><worldbody>
+      <geom type="plane" size="1 1 .1"/>
+      <body name="box" pos="0 0 {half + height}" euler="{tilt_deg[0]} {tilt_deg[1]} 0"><freejoint/>
+        <geom type="box" size="{half} {half} {half}" mass="{mass}"/></body></worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    return m, mujoco.MjData(m)
+
+
+def robot_log(duration: float, seed: int) -> RobotSoundLog:
+    """A slowly moving 7-joint arm (0.1-0.3 rad/s) as background, identical across twins."""
+    rng = np.random.default_rng(1000 + seed)
+    phase = rng.uniform(0, 6.3, 7)
+    log = RobotSoundLog()
+    for k in range(int(duration * 20) + 1):
+        t = k / 20
+        log.append(t, 0.2 + 0.1 * np.sin(phase + 2 * t), 0.0)
+    return log
+
+
+def run(m, d, logger, duration: float, lower_speed: float | None = None) -> float | None:
+    """Step the scene for ``duration`` s; returns the state time of the first box-plane contact.
+
+    ``lower_speed`` drives the box down at that speed until it touches (a gentle placement).
+    """
+    first = None
+    while d.time < duration:
+        if lower_speed is not None and first is None:
+            d.qvel[:] = 0.0
+            d.qvel[2] = -lower_speed
+        mujoco.mj_step(m, d)
+        logger.record(d)
+        if first is None and d.ncon > 0:
+            first = d.time - m.opt.timestep
+    return first
+
+
+def drop_episode(seed: int, height=None, duration=0.8, gentle=False, material="wood"):
+    rng = np.random.default_rng(seed)
+    h = float(rng.uniform(0.10, 0.20)) if height is None else height
+    tilt = (0.0, 0.0) if gentle else tuple(rng.uniform(-10, 10, 2))
+    m, d = box_scene(0.01 if gentle else h, tilt)
+    logger = ContactLogger(m, {0: "table", 1: material}, rng=rng)
+    t_contact = run(m, d, logger, duration, lower_speed=0.03 if gentle else None)
+    audio, events, info = synthesize(logger, robot_log(duration, seed), duration, rng, return_info=True)
+    return audio, events, info, t_contact, logger.to_arrays()
+
+
+def window_db(audio, t0, length=0.3) -> float:
+    w = audio[int(t0 * FS):int((t0 + length) * FS)].astype(np.float64)
+    return 10 * np.log10(np.mean(w ** 2))
+
+
+# ---------------------------------------------------------------------------------------------
+def test_material_table_has_every_material_with_sources():
+    mats = load_materials()
+    for name in MATERIALS:
+        assert name in mats, name
+        assert mats[name].source, f"{name} cites no source"
+        f = np.array(mats[name].modes)[:, 0]
+        assert (f > 0).all()
+    # published ranges (PyImpact, size class 2) hold for the tabulated materials
+    for name, lo, hi in (("ceramic", 2000, 5100), ("metal", 1100, 7900), ("wood", 530, 13000),
+                         ("hard_plastic", 1450, 10300)):
+        f = np.array(mats[name].modes)[:, 0]
+        assert f.min() >= lo and f.max() <= hi, name
+
+
+def test_unknown_material_and_bad_config_are_clear_errors():
+    m, _ = box_scene(0.1)
+    with pytest.raises(ValueError, match="unknown material 'glasss'"):
+        ContactLogger(m, {0: "table", 1: "glasss"}, rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="rt60_range_s"):
+        AudioConfig(rt60_range_s=(0.7, 0.2))
+    with pytest.raises(ValueError, match="duration_s"):
+        synthesize(ContactLogger(m, {0: "table"}, rng=np.random.default_rng(0)), None, 0.0,
+                   np.random.default_rng(0))
+
+
+def test_drop_impact_is_logged_with_physical_impulse():
+    _, events, _, t_contact, log = drop_episode(0, height=0.15)
+    assert log.n_impacts >= 1
+    v_free = np.sqrt(2 * 9.81 * 0.15)
+    first = int(np.argmin(log.impact_time))
+    assert abs(log.impact_time[first] - t_contact) <= 0.002 + 1e-9  # jittered inside the substep
+    assert 0.7 * v_free < log.impact_speed[first] < 1.2 * v_free
+    e = load_materials()["wood"].restitution * load_materials()["table"].restitution
+    assert log.impact_impulse[first] == pytest.approx((1 + np.sqrt(e)) * 0.2 * log.impact_speed[first], rel=1e-6)
+    ev = [x for x in events if x["kind"] == "impact"][0]
+    assert (ev["body1"], ev["body2"], ev["material1"], ev["material2"]) == ("world", "box", "table", "wood")
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_audio_onset_within_20ms_of_first_table_contact(seed):
+    audio, _, _, t_contact, _ = drop_episode(seed)
+    env = librosa.onset.onset_strength(y=audio, sr=FS, hop_length=64, n_fft=256)
+    onsets = librosa.onset.onset_detect(onset_envelope=env, sr=FS, hop_length=64, units="time")
+    assert np.min(np.abs(onsets - t_contact)) <= 0.02, (onsets, t_contact)
+    # energy rise: first 2 ms frame 20 dB above the pre-drop background
+    frames = audio[: len(audio) // 32 * 32].astype(np.float64).reshape(-1, 32)
+    e = 10 * np.log10(np.mean(frames ** 2, axis=1) + 1e-20)
+    t = np.arange(len(e)) * 32 / FS
+    background = np.median(e[t < t_contact - 0.03])
+    rise = t[np.flatnonzero((e > background + 20) & (t > t_contact - 0.1))[0]]
+    assert abs(rise - t_contact) <= 0.02, (rise, t_contact)
+
+
+def test_gentle_placement_at_least_10db_quieter_than_drop():
+    for seed in range(3):
+        drop, _, _, t_drop, _ = drop_episode(seed, height=0.15)
+        gentle, _, _, t_gentle, glog = drop_episode(seed, gentle=True)
+        assert glog.n_impacts >= 1 and glog.impact_speed.max() < 0.05
+        assert window_db(drop, t_drop) - window_db(gentle, t_gentle) >= 10.0
+
+
+def test_same_seed_gives_identical_samples_and_events():
+    a1, ev1, _, _, _ = drop_episode(7)
+    a2, ev2, _, _, _ = drop_episode(7)
+    a3, _, _, _, _ = drop_episode(8)
+    assert a1.dtype == np.float32 and np.array_equal(a1, a2) and ev1 == ev2
+    assert not np.array_equal(a1, a3)
+
+
+def test_mfcc_finite_and_no_clipping_for_loud_drops():
+    for seed, material in ((0, "metal"), (1, "ceramic"), (2, "wood")):
+        audio, _, info, _, _ = drop_episode(seed, height=0.3, material=material)
+        mfcc = librosa.feature.mfcc(y=to_int16(audio).astype(np.float32), sr=FS)
+        assert mfcc.shape[0] == 20 and np.isfinite(mfcc).all()
+        assert info["clip_fraction"] < 0.001
+        assert np.abs(audio).max() <= 1.0
+        # background well above int16 quantization (1 LSB = 3.05e-5): quietest 100 ms RMS > 10 LSB
+        q = to_int16(audio).astype(np.float64)
+        quiet = min(np.sqrt(np.mean(q[i:i + 1600] ** 2)) for i in range(0, len(q) - 1600, 1600))
+        assert quiet > 10
+
+
+def test_to_int16_clips_instead_of_wrapping():
+    x = np.array([-2.0, -1.0, 0.0, 0.5, 1.0, 3.0], np.float32)
+    assert to_int16(x).tolist() == [-32767, -32767, 0, 16384, 32767, 32767]
+
+
+def test_toppling_box_rings_again_while_still_touching():
+    """A box balanced on an edge falls flat: the pair never separates but the slap is an impact."""
+    m, d = box_scene(0.0, tilt_deg=(0.0, 40.0), half=0.04)
+    d.qpos[2] = 0.04 * np.sqrt(2) * np.cos(np.radians(5)) + 0.0005  # corner just above the plane
+    logger = ContactLogger(m, {0: "table", 1: "wood"}, rng=np.random.default_rng(0))
+    run(m, d, logger, 1.0)
+    log = logger.to_arrays()
+    assert log.n_impacts >= 2
+    assert log.impact_speed.max() > 0.3  # the face slapping down, not the initial settle
+
+
+def test_pushed_box_scrapes_and_resting_box_does_not():
+    def episode(push_speed):
+        m, d = box_scene(0.0)
+        d.qpos[2] = 0.0299
+        logger = ContactLogger(m, {0: "table", 1: "hard_plastic"}, rng=np.random.default_rng(0))
+        mujoco.mj_forward(m, d)
+        logger.prime(d)
+        while d.time < 1.0:
+            if 0.2 < d.time < 0.8:
+                d.qvel[0] = push_speed
+            mujoco.mj_step(m, d)
+            logger.record(d)
+        return synthesize(logger, None, 1.0, np.random.default_rng(3))
+
+    pushed, ev = episode(0.1)
+    rest, ev_rest = episode(0.0)
+    slides = [e for e in ev if e["kind"] == "slide"]
+    assert slides and sum(e["distance_m"] for e in slides) == pytest.approx(0.06, abs=0.01)
+    assert not [e for e in ev_rest if e["kind"] == "slide"]
+    assert window_db(pushed, 0.3, 0.4) - window_db(rest, 0.3, 0.4) >= 10.0
+
+
+def bead_scene(cup_x: float):
+    """16 beads released over a ceramic cup at x=0 or, with cup_x far away, over the table."""
+    walls = "".join(
+        f'<geom type="box" size="{sx} {sy} .04" pos="{px} {py} .045" mass=".04"/>'
+        for sx, sy, px, py in ((.045, .004, 0, .041), (.045, .004, 0, -.041), (.004, .045, .041, 0), (.004, .045, -.041, 0)))
+    beads = "".join(
+        f'<body name="bead{i}" pos="{-.015 + .01 * (i % 4):.3f} {-.015 + .01 * (i // 4):.3f} .2"><freejoint/>'
+        f'<geom type="sphere" size=".0045" mass=".0005" condim="1" solref=".004 1"/></body>' for i in range(16))
+    xml = f"""<mujoco><option timestep="0.002" solver="CG" cone="elliptic"/><worldbody>
+      <geom type="plane" size="1 1 .1"/>
+      <body name="cup" pos="{cup_x} 0 0"><freejoint/><geom type="box" size=".045 .045 .005" pos="0 0 .005" mass=".1"/>{walls}</body>
+      {beads}</worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    mats = {0: "table", 1: "ceramic", **{b: "bead" for b in range(2, m.nbody)}}
+    return m, mats
+
+
+def test_beads_in_cup_and_on_table_are_logged_with_their_materials():
+    kinds = {}
+    for where, cup_x in (("cup", 0.0), ("table", 0.5)):
+        m, mats = bead_scene(cup_x)
+        d = mujoco.MjData(m)
+        logger = ContactLogger(m, mats, rng=np.random.default_rng(0))
+        run(m, d, logger, 0.6)
+        audio, events = synthesize(logger, None, 0.6, np.random.default_rng(0))
+        beads = [e for e in events if e["kind"] == "bead"]
+        assert len(beads) >= 16
+        kinds[where] = {tuple(sorted((e["material1"], e["material2"]))) for e in beads}
+        assert window_db(audio, 0.15, 0.2) > window_db(audio, 0.0, 0.1) + 10  # the hits are heard
+    assert ("bead", "ceramic") in kinds["cup"] and ("bead", "table") not in kinds["cup"]
+    assert ("bead", "table") in kinds["table"] and ("bead", "ceramic") not in kinds["table"]
+
+
+def test_robot_motion_and_gripper_are_heard_and_logged():
+    log = RobotSoundLog()
+    for k in range(41):
+        t = k / 20
+        moving = 0.5 <= t < 1.5
+        log.append(t, np.full(7, 0.4 if moving else 0.0), 0.05 if 1.6 <= t < 1.9 else 0.0)
+    m, _ = box_scene(0.1)
+    empty = ContactLogger(m, {0: "table", 1: "wood"}, rng=np.random.default_rng(0))
+    audio, events = synthesize(empty, log, 2.0, np.random.default_rng(0))
+    kinds = [e["kind"] for e in events]
+    assert kinds.count("robot") == 1 and kinds.count("gripper") == 1
+    assert window_db(audio, 0.7, 0.6) > window_db(audio, 0.0, 0.4) + 10
+    assert window_db(audio, 1.62, 0.2) > window_db(audio, 0.0, 0.4) + 6
+    with pytest.raises(ValueError, match="joints"):
+        log.append(2.1, np.zeros(6))
+
+
+def test_plot_audio_writes_a_readable_png(tmp_path):
+    audio, events, _, t_contact, _ = drop_episode(0)
+    path = plot_audio(audio, FS, events, tmp_path / "audio.png", title="drop", onset=t_contact)
+    img = Image.open(path)
+    assert img.size[0] > 800 and img.size[1] > 500
+
+
+def test_logger_cost_print_only():
+    m, mats = bead_scene(0.0)
+    d = mujoco.MjData(m)
+    logger = ContactLogger(m, mats, rng=np.random.default_rng(0))
+    spent, steps, ncon = 0.0, 0, []
+    while d.time < 0.6:
+        for _ in range(SUBSTEPS):
+            mujoco.mj_step(m, d)
+            t0 = time.perf_counter()
+            logger.record(d)
+            spent += time.perf_counter() - t0
+            ncon.append(d.ncon)
+        steps += 1
+    t0 = time.perf_counter()
+    logger.to_arrays()
+    spent += time.perf_counter() - t0
+    print(f"\ncontact logging: {1e3 * spent / steps:.2f} ms per control step, "
+          f"{np.mean(ncon):.0f} contacts per substep on average")
