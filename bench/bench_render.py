@@ -2,6 +2,7 @@
 
     python bench/bench_render.py                          # raw MuJoCo table scene (tests/test_camera.py)
     python bench/bench_render.py --robosuite Panda        # robosuite Lift (TwoArmLift for Baxter)
+    python bench/bench_render.py --robosuite Baxter --decimate 0.1   # visual meshes at 10% faces
     python bench/bench_render.py --env fino_sim/Push-v0 --camera head
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ import mujoco
 import numpy as np
 
 from fino_sim.config import CROP_BOX
-from fino_sim.sensors.camera import RGBDCamera
+from fino_sim.sensors.camera import RGBDCamera, decimate_visual_meshes
 
 
 def raw_scene():
@@ -26,13 +27,20 @@ def raw_scene():
     return (*make_scene(), "head", None)
 
 
-def robosuite_scene(robot: str, camera: str):
+def robosuite_scene(robot: str, camera: str, decimate: float | None):
     import robosuite
     task = "TwoArmLift" if robot == "Baxter" else "Lift"
     env = robosuite.make(task, robots=robot, has_renderer=False, has_offscreen_renderer=False,
                          use_camera_obs=False, hard_reset=False)
     env.reset()
-    return env.sim.model._model, env.sim.data._data, camera, env
+    model, data = env.sim.model._model, env.sim.data._data
+    if decimate:
+        model = mujoco.MjModel.from_xml_string(decimate_visual_meshes(env.model.get_xml(), decimate))
+        qpos = data.qpos.copy()
+        data = mujoco.MjData(model)
+        data.qpos[:] = qpos
+        mujoco.mj_forward(model, data)
+    return model, data, camera, env
 
 
 def gym_scene(env_id: str, camera: str):
@@ -68,11 +76,14 @@ def main(argv=None):
     p.add_argument("--robosuite", choices=["Panda", "Baxter"], help="robosuite Lift/TwoArmLift scene")
     p.add_argument("--env", help="Gymnasium id of a robosuite-based env")
     p.add_argument("--camera", default=None, help="camera name (default head; frontview for --robosuite)")
+    p.add_argument("--decimate", type=float, default=None, metavar="FRACTION",
+                   help="with --robosuite: keep this fraction of visual mesh faces")
     p.add_argument("--frames", type=int, default=50)
     args = p.parse_args(argv)
     if args.robosuite:
-        model, data, cam_name, _keep = robosuite_scene(args.robosuite, args.camera or "frontview")
-        label = f"robosuite {args.robosuite}"
+        model, data, cam_name, _keep = robosuite_scene(args.robosuite, args.camera or "frontview",
+                                                        args.decimate)
+        label = f"robosuite {args.robosuite}" + (f", meshes decimated to {args.decimate}" if args.decimate else "")
     elif args.env:
         model, data, cam_name, _keep = gym_scene(args.env, args.camera or "head")
         label = args.env

@@ -179,13 +179,13 @@ class FinoTaskEnv(gym.Env):
         sim = self.scene.sim
         self._t0 = sim.data.time
         self.events: list[dict] = []
+        self.injection = None
+        if failure is not None:
+            self.injection = {"mode": failure.mode, "severity": failure.severity, **failure.magnitude(self.task_name), "start": None}
         self.randomization = self._randomize_common(rng)
         self.randomization.update(self._initialize(rng))
         sim.forward()
         self._left_park = self._left_park_pose() if self._act_left is not None else None
-        self.injection = None
-        if failure is not None:
-            self.injection = {"mode": failure.mode, "severity": failure.severity, **failure.magnitude(self.task_name), "start": None}
         self.expert = self._expert(rng)
         self._obs_rng = np.random.default_rng(int(rng.integers(2**63)))
         self._next_frame = 0.0

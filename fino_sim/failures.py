@@ -12,9 +12,9 @@ _ALL_MODES = sorted({m for modes in MODES.values() for m in modes})
 #: Severity maps linearly between the two; the numbers are chosen so that 1.0 fails reliably
 #: and small severities are near misses (see README, validation table).
 MAGNITUDES: dict[tuple[str, str], tuple[str, str, float, float]] = {
-    ("push", "mislocalize"): ("lateral push offset", "cm", 1.0, 9.0),
-    ("push", "collision"): ("obstacle offset into push path", "cm", 8.0, 0.0),
-    ("push", "topple"): ("contact height above box centre", "cm", 2.0, 9.0),
+    ("push", "mislocalize"): ("target overshoot", "cm", 1.0, 9.0),
+    ("push", "collision"): ("obstacle offset from push path", "cm", 9.0, 0.0),
+    ("push", "topple"): ("contact height above table", "cm", 4.0, 11.0),
     ("place", "drop"): ("release height above table", "cm", 3.0, 12.0),
     ("place", "collision"): ("carry height above cube tops", "cm", 4.0, -2.0),
     ("place", "mislocalize"): ("placement offset", "cm", 1.0, 8.0),
@@ -24,7 +24,7 @@ MAGNITUDES: dict[tuple[str, str], tuple[str, str, float, float]] = {
     ("put_in", "mislocalize"): ("placement offset from container", "cm", 1.0, 9.0),
     ("put_in", "drop"): ("release height above table", "cm", 3.0, 12.0),
     ("put_in", "collision"): ("carry height above container rim", "cm", 4.0, -3.0),
-    ("put_on", "collapse"): ("placement offset from tower axis", "cm", 0.5, 3.5),
+    ("put_on", "collapse"): ("placement offset from tower axis", "cm", 0.5, 2.4),
     ("put_on", "drop"): ("release height above table", "cm", 3.0, 12.0),
     ("put_on", "collision"): ("carry height above tower top", "cm", 4.0, -3.0),
 }

@@ -7,8 +7,8 @@ import pytest
 
 from fino_sim.config import CROP_BOX
 from fino_sim.sensors.camera import (
-    XTION, DepthNoise, Intrinsics, RGBDCamera, jitter_camera, make_fast, pixel_rays, ray_zdepth,
-    restore_camera,
+    VISUAL_GEOMGROUP, XTION, DepthNoise, Intrinsics, RGBDCamera, decimate_visual_meshes, jitter_camera,
+    make_fast, pixel_rays, ray_zdepth, restore_camera,
 )
 
 
@@ -265,3 +265,82 @@ def test_jitter_camera_restores_and_does_not_accumulate():
         mujoco.mj_forward(model, data)
         np.testing.assert_array_equal(cam.render()[1], before)
     assert not np.array_equal(before, after)
+
+
+def _soup_sphere_obj(path, radius=0.08, nu=96, nv=64):
+    """UV sphere written as a triangle soup (every face has its own vertices, like MuJoCo's OBJ
+    loader output at normal/uv seams): simplifying it without welding would open holes."""
+    th, ph = np.linspace(0, np.pi, nv + 1), np.linspace(0, 2 * np.pi, nu + 1)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    v = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3) * radius
+    idx = np.arange((nv + 1) * (nu + 1)).reshape(nv + 1, nu + 1)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    f = np.concatenate([np.stack([a, c, d], -1).reshape(-1, 3), np.stack([a, d, b], -1).reshape(-1, 3)])
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    soup = v[f].reshape(-1, 3)
+    with open(path, "w") as fh:
+        fh.writelines(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in soup)
+        fh.writelines(f"f {3 * i + 1} {3 * i + 2} {3 * i + 3}\n" for i in range(len(f)))
+
+
+def _methods():
+    try:
+        import fast_simplification  # noqa: F401
+        return ["cluster", "quadric"]
+    except ImportError:
+        return ["cluster"]
+
+
+@pytest.mark.parametrize("method", _methods())
+def test_decimated_visual_mesh_has_no_holes(tmp_path, method):
+    obj = tmp_path / "ball.obj"
+    _soup_sphere_obj(obj)
+    xml = scene_xml(site=False, collision=False).replace("<worldbody>", f"""
+  <asset><mesh name="ball_vis" file="{obj}"/><mesh name="ball_col" file="{obj}"/></asset>
+  <worldbody>
+    <geom name="ball" type="mesh" mesh="ball_vis" pos="0.02 -0.05 0.88" contype="0" conaffinity="0" group="1"/>
+    <geom name="ball_c" type="mesh" mesh="ball_col" pos="0.5 2 0.5" group="0"/>""")
+    xml2 = decimate_visual_meshes(xml, 0.1, min_faces=1000, cache_dir=str(tmp_path), method=method)
+    m1, m2 = (mujoco.MjModel.from_xml_string(x) for x in (xml, xml2))
+    vis, col = (mujoco.mj_name2id(m1, mujoco.mjtObj.mjOBJ_MESH, n) for n in ("ball_vis", "ball_col"))
+    assert m2.mesh_facenum[vis] <= 0.15 * m1.mesh_facenum[vis]
+    assert m2.mesh_facenum[col] == m1.mesh_facenum[col]  # physics meshes untouched
+    np.testing.assert_allclose(m2.body_mass, m1.body_mass)
+    depths = []
+    for model in (m1, m2):
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        with RGBDCamera(model, data, "head", 224, 224, crop=CROP_BOX, noise=False) as cam:
+            depths.append(cam.render()[1].astype(int))
+    # Ball pixels (by mj_ray on the original model) on a 2-px grid, minus a 3-step silhouette band:
+    # there a hole would show the table 5-15 cm behind the ball.
+    data = mujoco.MjData(m1)
+    mujoco.mj_forward(m1, data)
+    rows, cols = np.mgrid[0:224:2, 0:224:2]
+    ball_id = mujoco.mj_name2id(m1, mujoco.mjtObj.mjOBJ_GEOM, "ball")
+    on_ball = np.array([_hit_geom(m1, data, p) == ball_id
+                        for p in zip(rows.ravel(), cols.ravel())]).reshape(rows.shape)
+    interior = on_ball
+    for _ in range(3):
+        interior = _erode(interior)
+    assert on_ball.sum() > 100 and interior.sum() > 40
+    diff = np.abs(depths[0] - depths[1])[rows, cols][interior]
+    assert diff.max() <= 20 and diff.mean() < 5.0
+
+
+def _hit_geom(model, data, pixel):
+    d = pixel_rays([pixel], 224, 224, crop=CROP_BOX)[0]
+    rot = data.cam_xmat[0].reshape(3, 3)
+    gid = np.zeros(1, np.int32)
+    mujoco.mj_ray(model, data, data.cam_xpos[0].copy(), rot @ (d / np.linalg.norm(d)),
+                  np.array(VISUAL_GEOMGROUP, np.uint8), 1, -1, gid)
+    return int(gid[0])
+
+
+def _erode(mask):
+    out = mask.copy()
+    out[1:] &= mask[:-1]
+    out[:-1] &= mask[1:]
+    out[:, 1:] &= mask[:, :-1]
+    out[:, :-1] &= mask[:, 1:]
+    return out

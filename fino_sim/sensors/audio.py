@@ -181,7 +181,7 @@ class AudioConfig:
     """Synthesis settings; every ``*_range`` is drawn uniformly per episode from the rng."""
 
     sample_rate: int = 16000
-    level_dbfs: float = -18.0                 # impact peak per 1 m/s velocity change (see module doc)
+    level_dbfs: float = -14.0                 # impact peak per 1 m/s velocity change (see module doc)
     gain_db_range: Range = (-4.0, 4.0)        # microphone gain / automatic gain control
     rt60_range_s: Range = (0.2, 0.7)          # tabletop labs
     drr_db_range: Range = (3.0, 10.0)         # direct-to-reverberant ratio at ~0.5 m
@@ -191,7 +191,7 @@ class AudioConfig:
     hum_dbfs_range: Range = (-80.0, -64.0)
     self_noise_dbfs_range: Range = (-82.0, -74.0)
     mains_hz: tuple = (50.0, 60.0)
-    whine_dbfs_range: Range = (-40.0, -30.0)  # RMS with every joint at whine_ref_speed
+    whine_dbfs_range: Range = (-44.0, -34.0)  # RMS with every joint at whine_ref_speed
     whine_ref_speed: float = 1.0              # rad/s
     whine_hz_per_rad_s: Range = (250.0, 1200.0)
     gripper_dbfs_range: Range = (-46.0, -36.0)
@@ -454,17 +454,19 @@ def _robot(robot_log, cfg: AudioConfig, rng, n: int, events: list) -> np.ndarray
     w = rng.uniform(0.3, 1.0, nj)
     phase0 = rng.uniform(0, 2 * np.pi, nj)
     amp = _db(whine_db) * math.sqrt(2.0) / math.sqrt(float((w ** 2).sum() * (harm ** 2).sum()))
-    noise_env = np.zeros(n)
+    noise_pow = np.zeros(n)
     for j in range(nj):
         if q[:, j].max() < 1e-3:
             continue
-        s = np.interp(tt, t, q[:, j], left=0.0, right=0.0)
+        s = np.interp(tt, t, q[:, j])
         env = amp * w[j] * np.minimum(s / cfg.whine_ref_speed, 3.0) ** 0.8
         phase = 2 * np.pi * np.cumsum(c[j] * s) / fs + phase0[j]
         for h, hw in enumerate(harm, start=1):
             out += env * hw * np.sin(h * phase) * (h * c[j] * s < 0.45 * fs)
-        noise_env += env
-    out += 0.5 * noise_env * _bandnoise(rng, n, band_lo, band_hi, fs)
+        noise_pow += env ** 2
+    # broadband motor noise 6 dB under the whine's RMS
+    whine_rms = np.sqrt(noise_pow * float((harm ** 2).sum()) / 2.0)
+    out += 0.5 * whine_rms * _bandnoise(rng, n, band_lo, band_hi, fs)
     speed = np.sqrt((q ** 2).sum(1))
     for t0, t1, ix in _segments(t, speed > 0.05, dt_ctrl):
         events.append({"time": t0, "end": t1, "kind": "robot", "peak_speed": float(speed[ix].max())})
@@ -478,7 +480,7 @@ def _gripper(t, g, tt, c_grip, amp, cfg, rng, dt_ctrl, events) -> np.ndarray:
     segs = _segments(t, g > 0.1 * cfg.gripper_ref_speed, dt_ctrl)
     if not segs:
         return out
-    s = np.interp(tt, t, g, left=0.0, right=0.0)
+    s = np.interp(tt, t, g)
     env = amp * np.minimum(s / cfg.gripper_ref_speed, 3.0) ** 0.8
     phase = 2 * np.pi * np.cumsum(c_grip * s) / fs
     out += env * (np.sin(phase) + 0.4 * np.sin(2 * phase) + 0.3 * _bandnoise(rng, n, 800.0, 4000.0, fs))

@@ -514,14 +514,15 @@ _DECIMATE_VERSION = 2
 
 
 def decimate_visual_meshes(xml: str, fraction: float = 0.1, *, min_faces: int = 2000,
-                           cache_dir: str | None = None) -> str:
+                           cache_dir: str | None = None, method: str = "auto") -> str:
     """Return ``xml`` with its large visual-only meshes replaced by decimated copies (OBJ files in
     ``cache_dir``, default ``$FINO_SIM_CACHE`` or ``~/.cache/fino_sim``, ``meshes/``).
 
     A mesh is decimated only if every geom using it has contype = conaffinity = 0 (no physics),
     no textured material, and it has at least ``min_faces`` faces; it is reduced to about
-    ``fraction`` of its faces by vertex clustering after welding coincident vertices (MuJoCo's
-    OBJ loader splits vertices at normal/uv seams; clustering unwelded copies would open holes).
+    ``fraction`` of its faces by :func:`simplify_mesh` (``method``) after welding coincident
+    vertices (MuJoCo's OBJ loader splits vertices at normal/uv seams; simplifying unwelded copies
+    opens holes).
     The model's visual geoms keep their placement: vertices are written back in the file frame,
     scale applied. Use as a robosuite XML processor: ``env.set_xml_processor(decimate_visual_meshes)``
     before the sim is (re)built, or compile the returned XML yourself.
@@ -531,6 +532,7 @@ def decimate_visual_meshes(xml: str, fraction: float = 0.1, *, min_faces: int = 
 
     if not 0 < fraction <= 1:
         raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    method = _simplify_method(method)
     model = mujoco.MjModel.from_xml_string(xml)
     root = ET.fromstring(xml)
     elements = {el.get("name"): el for el in root.iter("mesh") if el.get("name") and el.get("file")}
@@ -545,10 +547,10 @@ def decimate_visual_meshes(xml: str, fraction: float = 0.1, *, min_faces: int = 
             continue
         verts, faces = _mesh_in_file_frame(model, mesh_id)
         key = hashlib.sha1(verts.tobytes() + faces.tobytes()
-                           + f"{fraction}:{_DECIMATE_VERSION}".encode()).hexdigest()[:16]
+                           + f"{fraction}:{method}:{_DECIMATE_VERSION}".encode()).hexdigest()[:16]
         path = os.path.join(cache, f"{name}_{key}.obj")
         if not os.path.exists(path):
-            new_v, new_f = simplify_mesh(verts, faces, fraction)
+            new_v, new_f = simplify_mesh(verts, faces, fraction, method)
             _write_obj(path, new_v, new_f)
         el.set("file", path)
         el.attrib.pop("scale", None)  # already applied to the written vertices
@@ -581,16 +583,33 @@ def _mesh_in_file_frame(model: mujoco.MjModel, mesh_id: int) -> tuple[np.ndarray
     return verts, model.mesh_face[f0:f0 + nf].astype(np.int64)
 
 
-def simplify_mesh(verts: np.ndarray, faces: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
-    """Weld, then reduce to ~``fraction`` of the faces: quadric edge collapse (the optional
-    ``fast-simplification`` package) when installed, else vertex clustering (cruder: at 10% it
-    leaves flipped, dark-shaded patches on Baxter's thin shells)."""
+def _simplify_method(method: str) -> str:
+    if method not in ("auto", "quadric", "cluster"):
+        raise ValueError(f"method must be 'auto', 'quadric' or 'cluster', got {method!r}")
+    if method == "cluster":
+        return method
+    try:
+        import fast_simplification  # noqa: F401
+        return "quadric"
+    except ImportError:
+        if method == "quadric":
+            raise ValueError("method='quadric' needs the fast-simplification package "
+                             "(pip install fast-simplification)") from None
+        return "cluster"
+
+
+def simplify_mesh(verts: np.ndarray, faces: np.ndarray, fraction: float,
+                  method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """Weld, then reduce to ~``fraction`` of the faces. ``quadric``: quadric edge collapse (the
+    optional ``fast-simplification`` package); ``cluster``: vertex clustering, no dependency but
+    cruder (at 10% it leaves flipped, dark-shaded patches on Baxter's thin shells); ``auto``:
+    quadric when installed."""
+    method = _simplify_method(method)
     verts, faces = weld_vertices(verts, faces)
     faces = _clean_faces(faces)
-    try:
-        import fast_simplification
-    except ImportError:
+    if method == "cluster":
         return cluster_decimate(verts, faces, int(round(fraction * len(faces))))
+    import fast_simplification
     v, f = fast_simplification.simplify(verts.astype(np.float32), faces.astype(np.int32),
                                         target_reduction=1.0 - fraction)
     return np.asarray(v, np.float64), _clean_faces(np.asarray(f, np.int64))
