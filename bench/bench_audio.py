@@ -36,8 +36,8 @@ def bead_scene(n_beads: int = 64) -> tuple[mujoco.MjModel, dict]:
     return m, mats
 
 
-def bench_logging(seconds: float = 4.0) -> None:
-    m, mats = bead_scene()
+def bench_logging(n_beads: int = 64, seconds: float = 4.0):
+    m, mats = bead_scene(n_beads)
     d = mujoco.MjData(m)
     logger = ContactLogger(m, mats, rng=np.random.default_rng(0))
     steps = int(seconds / (SUBSTEPS * m.opt.timestep))
@@ -53,10 +53,13 @@ def bench_logging(seconds: float = 4.0) -> None:
             t_phys += t1 - t0
             t_log += t2 - t1
             ncon.append(d.ncon)
-    log = logger.to_arrays()
-    print(f"contact logging: {1e3 * t_log / steps:.2f} ms per control step ({SUBSTEPS} substeps), "
-          f"physics {1e3 * t_phys / steps:.2f} ms; contacts per substep mean {np.mean(ncon):.0f} "
-          f"max {max(ncon)}; {log.n_impacts} impacts, {log.n_slides} slide samples in {seconds:.0f} s")
+    t0 = time.perf_counter()
+    log = logger.to_arrays()  # processes the last buffered substeps
+    t_log += time.perf_counter() - t0
+    print(f"contact logging, {n_beads} beads: {1e3 * t_log / steps:.2f} ms per control step ({SUBSTEPS} substeps), "
+          f"raw mj_step {1e3 * t_phys / steps:.2f} ms (ratio {t_log / t_phys:.2f}); contacts per substep "
+          f"mean {np.mean(ncon):.0f} max {max(ncon)}; {log.n_impacts} impacts, {log.n_slides} slide samples "
+          f"in {seconds:.0f} s")
     return log
 
 
@@ -75,4 +78,5 @@ def bench_synthesis(log, seconds: float = 10.0, repeats: int = 3) -> None:
 
 
 if __name__ == "__main__":
-    bench_synthesis(bench_logging())
+    bench_logging(16)
+    bench_synthesis(bench_logging(64))

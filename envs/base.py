@@ -100,6 +100,7 @@ class FinoTaskEnv(gym.Env):
         robot_root = m.body_name2id(r.robot_model.root_body)
         self.robot_bodies = np.array([b for b in range(m.nbody) if self._is_descendant(m, b, robot_root)])
         self.eef_site = r.eef_site_id["right"]
+        self._fault = False
         split = r._action_split_indexes
         self._act_arm = slice(*split["right"])
         self._act_grip = slice(*split["right_gripper"])
@@ -138,7 +139,7 @@ class FinoTaskEnv(gym.Env):
     def _full_action(self, action: np.ndarray) -> np.ndarray:
         a = np.zeros(self.scene.action_dim)
         a[self._act_arm] = action[:6]
-        a[self._act_grip] = action[6]
+        a[self._act_grip] = -1.0 if self._fault else action[6]
         if self._act_left is not None:
             a[self._act_left] = self._left_park
             a[self._act_left_grip] = -1.0
@@ -176,6 +177,7 @@ class FinoTaskEnv(gym.Env):
         rng = self.np_random
         self.scene.rng = np.random.default_rng(int(rng.integers(2**63)))  # robosuite samplers draw from env.rng
         self.scene.reset()
+        self._grip_fault(False)
         sim = self.scene.sim
         self._t0 = sim.data.time
         self.events: list[dict] = []
@@ -241,7 +243,13 @@ class FinoTaskEnv(gym.Env):
         a = self.expert.act(self.eef_pos())
         if self.injection is not None and self.injection["start"] is None and "inject" in self.expert.marks:
             self.injection["start"] = round(self.expert.marks["inject"], 4)
+            if self.injection["mode"] == "drop":
+                self._grip_fault(True)
         return a
+
+    def _grip_fault(self, on: bool) -> None:
+        """Drop injection: the gripper hardware opens while the program still commands it closed."""
+        self._fault = on
 
     @property
     def time(self) -> float:
@@ -391,6 +399,7 @@ class FinoTaskEnv(gym.Env):
     def _drop_update(self, monitor: DropMonitor, name: str, t: float) -> None:
         held, other = self._finger_contact(monitor.body)
         n_before = len(monitor.events)
-        monitor.update(t, self.scene.body_pos(name)[2], held, other)
+        closed = bool(self.action_log and self.action_log[-1][6] > 0)
+        monitor.update(t, self.scene.body_pos(name)[2], held, other, closed)
         if len(monitor.events) > n_before:
             self.events.append(monitor.events[-1] | {"body": name})

@@ -29,7 +29,8 @@ def touching(model, data, body_ids: np.ndarray) -> np.ndarray:
 
 @dataclass
 class DropMonitor:
-    """An object leaves the fingers and falls more than ``min_fall`` before it lands: a drop.
+    """An object leaves the fingers while the gripper is still commanded closed, and falls more
+    than ``min_fall`` before it lands: a drop (a commanded release that misses is not a drop).
 
     The onset is the moment the fingers last touched it (the grip was lost).
     """
@@ -40,14 +41,14 @@ class DropMonitor:
     release: tuple | None = None     # (t, z) at the last loss of grip
     events: list = field(default_factory=list)
 
-    def update(self, t, z, finger_contact: bool, other_contact: bool) -> None:
+    def update(self, t, z, finger_contact: bool, other_contact: bool, grip_closed: bool) -> None:
         if finger_contact:
             self.held = True
             self.release = None
             return
         if self.held:
             self.held = False
-            self.release = (t, z)
+            self.release = (t, z) if grip_closed else None
         if self.release is not None and other_contact:
             t0, z0 = self.release
             if z0 - z > self.min_fall:

@@ -12,15 +12,16 @@ from PIL import Image
 
 from fino_sim.sensors.audio import AudioConfig, RobotSoundLog, load_materials, synthesize, to_int16
 from fino_sim.sensors.audio_plot import plot_audio
-from fino_sim.sensors.contacts import ContactLogger
+from fino_sim.sensors.contacts import ContactLog, ContactLogger
 
 FS = 16000
 SUBSTEPS = 25
 MATERIALS = ("wood", "hard_plastic", "soft_plastic", "cardboard", "ceramic", "metal", "table", "bead", "robot")
 
 
-def box_scene(height: float, tilt_deg=(0.0, 0.0), half=0.03, mass=0.2) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    xml = f"""<mujoco><option timestep="0.002" cone="elliptic" impratio="20"/><worldbody>
+def box_scene(height: float, tilt_deg=(0.0, 0.0), half=0.03, mass=0.2,
+              cone="elliptic") -> tuple[mujoco.MjModel, mujoco.MjData]:
+    xml = f"""<mujoco><option timestep="0.002" cone="{cone}" impratio="20"/><worldbody>
       <geom type="plane" size="1 1 .1"/>
       <body name="box" pos="0 0 {half + height}" euler="{tilt_deg[0]} {tilt_deg[1]} 0"><freejoint/>
         <geom type="box" size="{half} {half} {half}" mass="{mass}"/></body></worldbody></mujoco>"""
@@ -173,9 +174,10 @@ def test_toppling_box_rings_again_while_still_touching():
     assert log.impact_speed.max() > 0.3  # the face slapping down, not the initial settle
 
 
-def test_pushed_box_scrapes_and_resting_box_does_not():
+@pytest.mark.parametrize("cone", ["elliptic", "pyramidal"])
+def test_pushed_box_scrapes_and_resting_box_does_not(cone):
     def episode(push_speed):
-        m, d = box_scene(0.0)
+        m, d = box_scene(0.0, cone=cone)
         d.qpos[2] = 0.0299
         logger = ContactLogger(m, {0: "table", 1: "hard_plastic"}, rng=np.random.default_rng(0))
         mujoco.mj_forward(m, d)
@@ -191,6 +193,7 @@ def test_pushed_box_scrapes_and_resting_box_does_not():
     rest, ev_rest = episode(0.0)
     slides = [e for e in ev if e["kind"] == "slide"]
     assert slides and sum(e["distance_m"] for e in slides) > 0.02
+    assert slides[0]["mean_force_n"] == pytest.approx(0.2 * 9.81, rel=0.3)  # the box's weight
     assert not [e for e in ev_rest if e["kind"] == "slide"]
     assert window_db(pushed, 0.3, 0.4) - window_db(rest, 0.3, 0.4) >= 10.0
 
@@ -226,6 +229,31 @@ def test_beads_in_cup_and_on_table_are_logged_with_their_materials():
         assert window_db(audio, 0.15, 0.2) > window_db(audio, 0.0, 0.1) + 10  # the hits are heard
     assert ("bead", "ceramic") in kinds["cup"] and ("bead", "table") not in kinds["cup"]
     assert ("bead", "table") in kinds["table"] and ("bead", "ceramic") not in kinds["table"]
+
+
+def hand_log(impacts) -> ContactLog:
+    """A ContactLog built by hand: world (table) + two beads; impacts = [(t, body1, body2, speed)]."""
+    log = ContactLog(["world", "beadA", "beadB"], ["table", "bead", "bead"], np.array([np.inf, 5e-4, 5e-4]),
+                     np.array([1.0, 0.0045, 0.0045]), 0.002)
+    a = np.array(impacts, np.float64)
+    log.impact_time, log.impact_speed = a[:, 0], a[:, 3]
+    log.impact_body1, log.impact_body2 = a[:, 1].astype(np.int32), a[:, 2].astype(np.int32)
+    log.impact_impulse = 1.4 * 5e-4 * a[:, 3]
+    log.impact_mass = np.full(len(a), 5e-4)
+    log.impact_radius = np.full(len(a), 0.0045)
+    log.impact_pos = np.zeros((len(a), 3))
+    return log
+
+
+def test_bead_on_bead_is_quieter_than_bead_on_table():
+    quiet = AudioConfig(room_noise_dbfs_range=(-140, -140), fan_noise_dbfs_range=(-140, -140),
+                        hum_dbfs_range=(-140, -140), self_noise_dbfs_range=(-140, -140))
+    for seed in range(3):
+        log = hand_log([(0.1, 1, 2, 2.0), (0.5, 0, 1, 2.0)])
+        audio, events = synthesize(log, None, 0.8, np.random.default_rng(seed), quiet)
+        assert [e["kind"] for e in events] == ["bead", "bead"]
+        # bead-bead rings two bead voices at -12 dB (pair_gain_db); bead-table one at 0 dB
+        assert window_db(audio, 0.5, 0.1) - window_db(audio, 0.1, 0.1) >= 2.0
 
 
 def test_robot_motion_and_gripper_are_heard_and_logged():

@@ -1,4 +1,6 @@
 """RGB-D camera: shapes, depth vs mj_ray, direct crop vs sliced full frame, noise, sites, jitter."""
+import json
+
 import fino_sim  # noqa: F401  (selects EGL before MuJoCo loads)
 
 import mujoco
@@ -245,6 +247,7 @@ def test_jitter_camera_restores_and_does_not_accumulate():
     model, data = make_scene()
     pos0, quat0 = model.cam_pos[0].copy(), model.cam_quat[0].copy()
     a = jitter_camera(model, "head", np.random.default_rng(5))
+    json.dumps(a)  # metadata-ready
     assert np.linalg.norm(a["pos_offset_m"]) < 0.06 and np.linalg.norm(a["rot_offset_deg"]) < 6
     np.testing.assert_allclose(model.cam_pos[0], pos0 + a["pos_offset_m"])
     angle = 2 * np.degrees(np.arccos(min(1.0, abs(np.dot(model.cam_quat[0], quat0)))))
@@ -255,14 +258,12 @@ def test_jitter_camera_restores_and_does_not_accumulate():
     restore_camera(model, "head")
     np.testing.assert_array_equal(model.cam_pos[0], pos0)
     np.testing.assert_array_equal(model.cam_quat[0], quat0)
-    # The rendered view moves with the jitter once kinematics are recomputed.
+    # The rendered view moves with the jitter.
     with RGBDCamera(model, data, "head", 32, 32, crop=CROP_BOX, noise=False) as cam:
         _, before = cam.render()
         jitter_camera(model, "head", np.random.default_rng(1), pos_sigma_m=0.02, rot_sigma_deg=2.0)
-        mujoco.mj_forward(model, data)
-        _, after = cam.render()
+        _, after = cam.render()  # no mj_forward needed: the render updates camera poses
         restore_camera(model, "head")
-        mujoco.mj_forward(model, data)
         np.testing.assert_array_equal(cam.render()[1], before)
     assert not np.array_equal(before, after)
 

@@ -28,11 +28,11 @@ def carry_plan(pick: np.ndarray, place: np.ndarray, half: float, yaw: float, p: 
         lift[2] = pick[2] - half + h + half
         wps += [
             Waypoint("lift", "manipulate", lift, r, 1.0, p["slow"]),
-            Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, -1.0, p["slow"], hold=0.2, event="inject"),
+            Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, 1.0, p["slow"], hold=0.3, event="inject"),
         ]
     else:
         wps.append(Waypoint("lift", "manipulate", np.r_[pick[:2], carry_z], r, 1.0, p["slow"]))
-    grip = -1.0 if mode == "drop" else 1.0
+    grip = 1.0
     rz = place[2] + 0.003 if release_z is None else release_z
     wps += [
         Waypoint("carry", "manipulate", np.r_[place[:2], carry_z], r_place, grip, p["speed"],

@@ -129,12 +129,24 @@ def _load(path: str) -> dict:
         raise ValueError(f"cannot read material table {p}: {err}") from err
     if "materials" not in doc or "sources" not in doc:
         raise ValueError(f"{p}: expected top-level 'materials' and 'sources' fields")
-    return {k: _parse_material(k, v, p, doc["sources"]) for k, v in doc["materials"].items()}
+    mats = {k: _parse_material(k, v, p, doc["sources"]) for k, v in doc["materials"].items()}
+    pairs = {}
+    for key, gain in doc.get("pair_gain_db", {}).items():
+        names = key.split("+")
+        if len(names) != 2 or any(x not in mats for x in names):
+            raise ValueError(f"{p}: pair_gain_db key {key!r} must be 'material+material' with known materials")
+        pairs[frozenset(names)] = float(gain)
+    return {"materials": mats, "pairs": pairs}
 
 
 def load_materials(path: Optional[str | Path] = None) -> dict[str, Material]:
     """Material name -> :class:`Material`, from ``assets/materials.json`` unless ``path`` is given."""
-    return dict(_load(str(Path(path or MATERIALS_FILE).resolve())))
+    return dict(_load(str(Path(path or MATERIALS_FILE).resolve()))["materials"])
+
+
+def pair_gain_db(a: str, b: str, path: Optional[str | Path] = None) -> float:
+    """Extra level (dB) of impacts between materials ``a`` and ``b`` (``pair_gain_db`` in the table)."""
+    return _load(str(Path(path or MATERIALS_FILE).resolve()))["pairs"].get(frozenset((a, b)), 0.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -353,11 +365,14 @@ def _impacts(log, mats, cfg, rng, voices: _Voices, n: int, events: list) -> None
     tau = _hertz_tau(log, mats, keep)
     start, areas = _half_sine_areas(log.impact_time[keep], tau, fs)
     jit = _db(rng.normal(0.0, cfg.impact_jitter_db, (len(keep), 2)))
+    pair_gain = {}
     for j, i in enumerate(keep):
-        pulse = areas[j] * log.impact_impulse[i]
+        m1, m2 = log.body_materials[log.impact_body1[i]], log.body_materials[log.impact_body2[i]]
+        if (m1, m2) not in pair_gain:
+            pair_gain[m1, m2] = _db(pair_gain_db(m1, m2))
+        pulse = areas[j] * (log.impact_impulse[i] * pair_gain[m1, m2])
         for side, b in enumerate((int(log.impact_body1[i]), int(log.impact_body2[i]))):
             voices.add(b, int(start[j]), pulse * jit[j, side])
-        m1, m2 = log.body_materials[log.impact_body1[i]], log.body_materials[log.impact_body2[i]]
         events.append({
             "time": float(log.impact_time[i]), "kind": "bead" if "bead" in (m1, m2) else "impact",
             "body1": log.body_names[log.impact_body1[i]], "body2": log.body_names[log.impact_body2[i]],
@@ -392,16 +407,17 @@ def _scrapes(log, mats, cfg, rng, voices: _Voices, n: int, events: list) -> None
     fs, dt = cfg.sample_rate, log.timestep
     fade = int(0.005 * fs)
     for b1, b2, rows in _slide_segments(log):
+        vs, fs_ = log.slide_speed[rows], log.slide_force[rows]
+        if vs.sum() * dt < 1e-3 or float(np.mean(vs * fs_)) < cfg.min_slide_power_w:  # inaudible
+            continue
         ts = log.slide_time[rows]
         n0, n1 = int(math.ceil(ts[0] * fs)), min(n, int(math.floor((ts[-1] + dt) * fs)))
         if n1 - n0 < 2:
             continue
         tt = np.arange(n0, n1) / fs
-        v = np.interp(tt, ts, log.slide_speed[rows])
-        f = np.interp(tt, ts, log.slide_force[rows])
+        v = np.interp(tt, ts, vs)
+        f = np.interp(tt, ts, fs_)
         x = np.cumsum(v) / fs
-        if x[-1] < 1e-3 or float(np.mean(f * v)) < cfg.min_slide_power_w:  # inaudible
-            continue
         ma, mb = mats[log.body_materials[b1]], mats[log.body_materials[b2]]
         beta = 0.5 * (ma.roughness_beta + mb.roughness_beta)
         m = int(x[-1] / cfg.scrape_dx_m) + 4
@@ -460,9 +476,14 @@ def _robot(robot_log, cfg: AudioConfig, rng, n: int, events: list) -> np.ndarray
             continue
         s = np.interp(tt, t, q[:, j])
         env = amp * w[j] * np.minimum(s / cfg.whine_ref_speed, 3.0) ** 0.8
-        phase = 2 * np.pi * np.cumsum(c[j] * s) / fs + phase0[j]
+        phase = (2 * np.pi * c[j] / fs) * np.cumsum(s) + phase0[j]
+        tone = np.zeros(n)
         for h, hw in enumerate(harm, start=1):
-            out += env * hw * np.sin(h * phase) * (h * c[j] * s < 0.45 * fs)
+            part = hw * np.sin(h * phase)
+            if h * c[j] * s.max() >= 0.45 * fs:  # drop harmonics above the band only where they are
+                part *= h * c[j] * s < 0.45 * fs
+            tone += part
+        out += env * tone
         noise_pow += env ** 2
     # broadband motor noise 6 dB under the whine's RMS
     whine_rms = np.sqrt(noise_pow * float((harm ** 2).sum()) / 2.0)

@@ -8,7 +8,7 @@ sensor frame (default: the Asus Xtion's 640x480 at ~58 deg x 45 deg). ``crop=(le
 bottom)`` selects a window of that full frame in pixels, and the camera renders exactly that window
 at ``height x width`` through an off-centre frustum (``mjvGLCamera.frustum_*``, overwritten after
 ``mjv_updateScene``), so ``crop=CROP_BOX`` at 224x224 equals the full frame sliced
-``[160:384, 220:444]`` at a quarter of the pixels. ``model.cam_fovy`` is ignored.
+``[160:384, 220:444]`` for a sixth of the pixels. ``model.cam_fovy`` is ignored.
 
 Depth. z-depth (along the optical axis) in millimetres, 0 = no reading: nothing hit, or outside
 the sensor range (default 0.5-3.5 m; the Xtion PRO spec says 0.8-3.5 m, PrimeSense devices return
@@ -17,7 +17,12 @@ readings from ~0.5 m, and FAILURE's arm-occlusion filter relies on near pixels r
 
 Visibility. Only geoms of the enabled groups are drawn and hit by :func:`ray_zdepth`: default
 group 1 only (robosuite's visual geoms; its collision geoms are group 0). Sites are never drawn
-(robosuite's invisible grip-site cylinder would otherwise block the depth image).
+(an opaque site would block the depth image). Semi-transparent geoms (0 < alpha < 1) are drawn
+in RGB but MuJoCo does not write them to the depth buffer, while ``mj_ray`` does hit them: keep
+geoms that must show in depth opaque (alpha 0 geoms are skipped by both).
+
+Speed. ``make_fast`` (applied by the camera) turns MSAA and shadow maps off; cost follows the
+triangle count, so :func:`decimate_visual_meshes` (an XML processor) is the other big lever.
 
 Lifetime. One EGL/OSMesa GL context per camera. Keep one camera per env across resets
 (robosuite ``hard_reset=False`` keeps the same model and data objects); after a hard reset call
@@ -26,9 +31,9 @@ Lifetime. One EGL/OSMesa GL context per camera. Keep one camera per env across r
 from __future__ import annotations
 
 import atexit
-import os
 import functools
 import math
+import os
 import weakref
 from dataclasses import dataclass
 
@@ -83,7 +88,7 @@ class DepthNoise:
 
     - Disparity d = f*b/z (f in full-frame pixels) gets Gaussian noise and is quantized to
       ``disparity_step_px``, so the depth step is dz = z^2 * step / (f*b): 2.9 mm at 1 m, 11.5 mm
-      at 2 m for f=580, b=75 mm, step 1/8 px (Khoshelham & Elberink 2012, Sensors 12:1437, eq. 9;
+      at 2 m for f=580, b=75 mm, step 1/8 px (Khoshelham & Elberink 2012, Sensors 12:1437;
       1/8 px sub-pixel disparity: Konolige & Mihelich, "Technical description of Kinect
       calibration", ROS wiki). sigma 0.07 px gives ~2.3 mm at 1.2 m, close to Nguyen et al.
       2012's axial sigma 1.2 + 1.9 (z - 0.4)^2 mm.
@@ -188,7 +193,10 @@ def _projector_shadow(disp_img: np.ndarray, valid: np.ndarray) -> np.ndarray:
     # Columns on axis 0 (transposed) so every doubling step works on contiguous memory.
     g = np.where(valid.T, disp_img.T - np.arange(w, dtype=np.float32)[:, None], np.float32(-np.inf))
     # A shadow is at most as wide as the image's disparity range: bound the doubling steps.
-    reach = int(np.ceil(disp_img.max(initial=0) - disp_img.min(initial=0, where=valid))) + 1
+    if not valid.any():
+        return np.zeros_like(valid)
+    lo = disp_img.min(initial=np.inf, where=valid)
+    reach = int(np.ceil(disp_img.max(initial=0, where=valid) - lo)) + 1
     run = np.empty_like(g)  # run[x] = max of g over x < x' <= x + span
     run[:-1] = g[1:]
     run[-1] = -np.inf
@@ -253,10 +261,11 @@ def ray_zdepth(model: mujoco.MjModel, data: mujoco.MjData, camera: str | int, pi
                geomgroup=VISUAL_GEOMGROUP) -> np.ndarray:
     """z-depth in mm (float, NaN = no hit) by ``mujoco.mj_ray`` from the camera through pixel centres.
 
-    Uses ``data.cam_xpos`` / ``data.cam_xmat`` (call mj_forward after moving things) and the same
-    geom groups as the render.
+    Uses the camera pose from ``mj_camlight`` (body poses as of the last mj_forward/step) and the
+    same geom groups as the render.
     """
     cid = _camera_id(model, camera)
+    mujoco.mj_camlight(model, data)  # as the render does
     dirs_cam = pixel_rays(pixels, height, width, crop=crop, intrinsics=intrinsics)
     rot = data.cam_xmat[cid].reshape(3, 3)
     pnt = data.cam_xpos[cid].astype(np.float64).copy()
@@ -386,6 +395,9 @@ class RGBDCamera:
         if self._con is None:
             raise RuntimeError("RGBDCamera.render called after close()")
         self._gl.make_current()
+        # Camera poses from the current body poses and model.cam_pos/quat (a jitter applied since
+        # the last mj_forward shows at once); touches only derived camera/light fields.
+        mujoco.mj_camlight(self.model, self.data)
         mujoco.mjv_updateScene(self.model, self.data, self._opt, None, self._cam,
                                mujoco.mjtCatBit.mjCAT_ALL, self._scn)
         near, far = self._set_frustum()
@@ -468,7 +480,8 @@ def jitter_camera(model: mujoco.MjModel, camera: str | int, rng: np.random.Gener
     """Move a model camera by a small random offset from its nominal pose (stored on the first
     call): position N(0, pos_sigma_m) per axis in the parent frame, orientation by a rotation
     vector N(0, rot_sigma_deg) per axis in the camera frame. Jitters never accumulate.
-    Call mj_forward (or step) before rendering. Returns the applied offsets."""
+    RGBDCamera.render picks the new pose up at once (it runs mj_camlight). Returns the applied offsets (JSON-ready lists):
+    ``camera`` (id), ``pos_offset_m``, ``rot_offset_deg`` (rotation vector), ``pos``, ``quat``."""
     if pos_sigma_m < 0 or rot_sigma_deg < 0:
         raise ValueError(f"pos_sigma_m and rot_sigma_deg must be >= 0, got {pos_sigma_m}, {rot_sigma_deg}")
     cid = _camera_id(model, camera)
@@ -483,8 +496,9 @@ def jitter_camera(model: mujoco.MjModel, camera: str | int, rng: np.random.Gener
     model.cam_quat[cid] = _quat_mul(nominal["quat"], dquat)
     nominal["applied_pos"] = model.cam_pos[cid].copy()
     nominal["applied_quat"] = model.cam_quat[cid].copy()
-    return {"camera": cid, "pos_offset_m": dpos, "rot_offset_deg": rotvec_deg,
-            "pos": model.cam_pos[cid].copy(), "quat": model.cam_quat[cid].copy()}
+    # Plain floats, so the dict can go into episode metadata (JSON) as is.
+    return {"camera": cid, "pos_offset_m": dpos.tolist(), "rot_offset_deg": rotvec_deg.tolist(),
+            "pos": model.cam_pos[cid].tolist(), "quat": model.cam_quat[cid].tolist()}
 
 
 def restore_camera(model: mujoco.MjModel, camera: str | int) -> None:

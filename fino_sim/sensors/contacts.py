@@ -1,9 +1,10 @@
 """Contact logging for audio: impacts and sliding contacts, vectorised over ``data.contact``.
 
-:class:`ContactLogger` is called after every physics substep. Per call it maps the active contacts
-to body pairs, computes each contact point's relative velocity from ``data.cvel`` (the com-based
-spatial velocity, taken about ``data.subtree_com`` of the body's kinematic root), and keeps per-pair
-state in dense arrays indexed by pair, so a substep costs a fixed handful of numpy calls.
+:class:`ContactLogger` is called after every physics substep. It maps the active contacts to body
+pairs, computes each contact point's relative velocity from ``data.cvel`` (the com-based spatial
+velocity, taken about ``data.subtree_com`` of the body's kinematic root), and keeps per-pair state
+in dense arrays indexed by pair (no per-contact Python loop; only new impacts, which are rare,
+are handled one by one).
 
 Impacts: a body pair that touches after being apart for more than ``apart_s`` with a normal
 approach speed above ``min_normal_speed``, or a pair already touching whose approach speed jumps
@@ -14,6 +15,10 @@ MuJoCo's soft-contact force (which spreads an impact over ~10 steps); the body m
 
 Slides: pairs touching at consecutive substeps whose mean tangential speed exceeds
 ``min_slide_speed`` give one sample (time, pair, summed normal force, tangential speed).
+
+Cost: ``record`` only copies the contact arrays and the materialed bodies' ``cvel`` /
+``subtree_com`` (a few numpy calls); every ``FLUSH_STEPS`` substeps (and in ``to_arrays``) the
+buffered substeps are processed together, vectorised over all their contacts.
 
 Timing: after ``mj_step`` the contacts and velocities describe the state at ``data.time - dt``;
 an impact's time is drawn uniformly inside the substep before that state (the contact began
@@ -78,6 +83,9 @@ class ContactLogger:
                  min_slide_speed: float = 0.005, after_step: bool = True):
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        model = getattr(model, "_model", model)  # robosuite's MjSim.model wraps the MjModel
+        if not isinstance(model, mujoco.MjModel):
+            raise ValueError(f"model must be a mujoco.MjModel (or robosuite sim.model), got {type(model).__name__}")
         for name, value in (("apart_s", apart_s), ("min_normal_speed", min_normal_speed),
                             ("reimpact_speed", reimpact_speed), ("min_slide_speed", min_slide_speed)):
             if not value >= 0:
@@ -119,14 +127,16 @@ class ContactLogger:
         self._nc = max(len(listed), 1)
         self._geom_body = np.asarray(m.geom_bodyid, np.int64)
         self._geom_c = self._cidx[self._geom_body]
-        self._croot = np.asarray(m.body_rootid, np.int64)[self._cbody]
+        self._root = np.asarray(m.body_rootid, np.int64)
         self._invw = np.asarray(m.body_invweight0[:, 0], np.float64).copy()
         self._invw[np.asarray(m.body_weldid) == 0] = 0.0
         e = np.array([table[x].restitution if x else 0.0 for x in mats])
         self._restitution = e
         self._geom_radius = self._radii()
         static = np.asarray(m.body_weldid) == 0
-        self._body_mass = np.where(static, np.inf, np.asarray(m.body_mass, np.float64))
+        mass = np.asarray(m.body_mass, np.float64)
+        mass = np.where(mass > 0, mass, np.asarray(m.body_subtreemass, np.float64))
+        self._body_mass = np.where(static, np.inf, np.where(mass > 0, mass, 0.01))
         size = np.zeros(m.nbody)
         np.maximum.at(size, self._geom_body, np.asarray(m.geom_rbound))
         plane = np.asarray(m.geom_type) == mujoco.mjtGeom.mjGEOM_PLANE
@@ -160,6 +170,7 @@ class ContactLogger:
     # ---- per substep: capture only; the pair logic runs vectorised over buffered substeps -------
     def record(self, data: mujoco.MjData) -> None:
         """Log the contacts of the state just simulated. Call right after every ``mj_step``."""
+        data = getattr(data, "_data", data)  # robosuite's MjSim.data wraps the MjData
         t = float(data.time) - self._lag
         if t < self._t_last:
             raise ValueError(f"ContactLogger.record: time went backwards ({t:.4f} s < {self._t_last:.4f} s); "
@@ -176,6 +187,7 @@ class ContactLogger:
 
     def prime(self, data: mujoco.MjData) -> None:
         """Mark the current contacts as already touching without logging them (objects at rest)."""
+        data = getattr(data, "_data", data)
         self._flush()
         if data.ncon == 0:
             return
@@ -190,18 +202,17 @@ class ContactLogger:
             self._views = (data, data.cvel, data.subtree_com)
         _, cvel, com = self._views
         c = data.contact
-        addr = c.efc_address
-        if data.nefc == 0:
-            fn = np.zeros(len(addr))
-        elif self._elliptic:
-            fn = data.efc_force[addr]
-        else:  # pyramidal: the normal force is the sum of the 2(dim-1) edge forces (condim 1: one row)
+        if self._elliptic or data.nefc == 0:
+            efc = data.efc_force.copy()  # normal force = efc_force[efc_address] (condim 1 too)
+        else:  # pyramidal: the normal force is the sum of the 2(dim-1) edge forces
+            addr = c.efc_address
             rows = np.maximum(2 * (c.dim - 1), 1)
             j = np.arange(rows.max())
-            ok = j[None, :] < rows[:, None]
-            fn = np.where(ok, data.efc_force[np.where(ok, addr[:, None] + j, addr[:, None])], 0.0).sum(1)
-        self._buf.append((t, c.geom.copy(), c.pos.copy(), c.frame[:, :3].copy(), addr >= 0, fn,
-                          cvel[self._cbody], com[self._croot]))
+            ok = (j[None, :] < rows[:, None]) & (addr[:, None] >= 0)
+            efc = np.where(ok, data.efc_force[np.where(ok, addr[:, None] + j, 0)], 0.0).sum(1)
+            efc = np.r_[efc, 0.0]  # indexed below by contact number instead of efc row
+        self._buf.append((t, c.geom.copy(), c.pos.copy(), c.frame.copy(), c.efc_address.copy(), efc,
+                          cvel.copy(), com.copy()))
 
     def _flush(self, log: bool = True) -> None:
         if not self._buf:
@@ -211,25 +222,33 @@ class ContactLogger:
         step = np.repeat(np.arange(len(buf)), counts)
         times = np.array([b[0] for b in buf])
         geom = np.concatenate([b[1] for b in buf])
+        addr = np.concatenate([b[4] for b in buf])
         cg = self._geom_c[geom]
-        keep = (cg[:, 0] >= 0) & (cg[:, 1] >= 0) & np.concatenate([b[4] for b in buf])
+        keep = (cg[:, 0] >= 0) & (cg[:, 1] >= 0) & (addr >= 0)
         if not keep.any():
             return
+        if self._elliptic or all(len(b[5]) == 0 for b in buf):
+            row = addr
+        else:  # pyramidal: efc holds one summed force per contact (see _capture)
+            row = np.concatenate([np.arange(n) for n in counts])
+        efc_len = np.array([len(b[5]) for b in buf])
+        efc = np.concatenate([b[5] for b in buf] + [np.zeros(1)])
+        row = row + np.repeat(np.cumsum(efc_len) - efc_len, counts)
         pos = np.concatenate([b[2] for b in buf])
-        nrm = np.concatenate([b[3] for b in buf])
-        fn = np.concatenate([b[5] for b in buf])
+        nrm = np.concatenate([b[3] for b in buf])[:, :3]
         if not keep.all():
-            pos, nrm, fn, step, cg, geom = pos[keep], nrm[keep], fn[keep], step[keep], cg[keep], geom[keep]
+            pos, nrm, step, cg, geom, row = pos[keep], nrm[keep], step[keep], cg[keep], geom[keep], row[keep]
+        fn = efc[row]
         # Point velocities v(p) = v + w x (p - c), from the com-based cvel [w, v] about c = subtree_com
-        # of the body's root; per body and substep, v0 = v - w x c is the velocity field at the origin.
-        body = np.concatenate([np.stack([b[6] for b in buf]), np.stack([b[7] for b in buf])], axis=2)
-        body = body.reshape(-1, 9)
-        w = body[:, :3]
-        v0 = body[:, 3:6] - np.cross(w, body[:, 6:])
-        fi = step * self._nc
-        i1, i2 = fi + cg[:, 0], fi + cg[:, 1]
-        dw = w[i2] - w[i1]
-        vrel = v0[i2] - v0[i1] + np.cross(dw, pos)
+        # of the body's root.
+        nb = self.model.nbody
+        cvel = np.concatenate([b[6] for b in buf])          # (S * nbody, 6)
+        com = np.concatenate([b[7] for b in buf])           # (S * nbody, 3)
+        body = self._geom_body[geom] + (step * nb)[:, None]  # (M, 2) rows of cvel
+        root = self._root[self._geom_body[geom]] + (step * nb)[:, None]
+        cv = cvel[body]
+        v = cv[..., 3:] + np.cross(cv[..., :3], pos[:, None, :] - com[root])
+        vrel = v[:, 1] - v[:, 0]
         vn = np.einsum("ij,ij->i", vrel, nrm)              # normal points from geom1 to geom2
         approach = -vn
         vt = np.sqrt(np.maximum(np.einsum("ij,ij->i", vrel, vrel) - vn * vn, 0.0))
