@@ -21,14 +21,17 @@ SUBSTEPS = 25  # 2 ms physics steps per 20 Hz control step
 def bead_scene(n_beads: int = 64) -> tuple[mujoco.MjModel, dict]:
     walls = "".join(
         f'<geom type="box" size="{sx} {sy} .04" pos="{px} {py} .045" mass=".04"/>'
-        for sx, sy, px, py in ((.045, .004, 0, .041), (.045, .004, 0, -.041), (.004, .045, .041, 0), (.004, .045, -.041, 0)))
+        for sx, sy, px, py in ((.045, .004, 0, .041), (.045, .004, 0, -.041),
+                               (.004, .045, .041, 0), (.004, .045, -.041, 0)))
     beads = "".join(
-        f'<body name="bead{i}" pos="{-.02 + .012 * (i % 4):.3f} {-.02 + .012 * ((i // 4) % 4):.3f} {.12 + .012 * (i // 16):.3f}">'
+        f'<body name="bead{i}" pos="{-.02 + .012 * (i % 4):.3f} {-.02 + .012 * ((i // 4) % 4):.3f} '
+        f'{.12 + .012 * (i // 16):.3f}">'
         f'<freejoint/><geom type="sphere" size=".0045" mass=".0005" condim="1" solref=".004 1"/></body>'
         for i in range(n_beads))
     xml = f"""<mujoco><option timestep="0.002" solver="CG" cone="elliptic"/><worldbody>
       <geom type="plane" size="1 1 .1"/>
-      <body name="cup" pos="0 0 0"><freejoint/><geom type="box" size=".045 .045 .005" pos="0 0 .005" mass=".1"/>{walls}</body>
+      <body name="cup" pos="0 0 0"><freejoint/>
+        <geom type="box" size=".045 .045 .005" pos="0 0 .005" mass=".1"/>{walls}</body>
       {beads}</worldbody></mujoco>"""
     m = mujoco.MjModel.from_xml_string(xml)
     mats = {0: "table", 1: "ceramic"}

@@ -26,7 +26,7 @@ WORKSPACE = np.array([0.02, -0.15])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
 #: Ready pose of the gripper between episodes.
 HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1], TABLE_TOP_Z + 0.2])
-HEAD_CAM_POS = np.array([-0.52, -0.15, 1.62])
+HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
 
 
@@ -107,7 +107,7 @@ class FinoTaskEnv(gym.Env):
         self._act_left = slice(*split["left"]) if "left" in split else None
         self._act_left_grip = slice(*split["left_gripper"]) if "left_gripper" in split else None
 
-    def _home_robot(self, seconds: float = 3.0) -> None:
+    def _home_robot(self, seconds: float = 5.0) -> None:
         """Drive the arm once to a ready pose (gripper down above the workspace) and make that
         the reset configuration, so every episode starts from rest in the same pose."""
         from scipy.spatial.transform import Rotation, Slerp
@@ -135,6 +135,10 @@ class FinoTaskEnv(gym.Env):
 
     def eef_pos(self) -> np.ndarray:
         return self.scene.sim.data.site_xpos[self.eef_site].copy()
+
+    def eef_rot(self):
+        from scipy.spatial.transform import Rotation
+        return Rotation.from_matrix(self.scene.sim.data.site_xmat[self.eef_site].reshape(3, 3))
 
     def _full_action(self, action: np.ndarray) -> np.ndarray:
         a = np.zeros(self.scene.action_dim)
@@ -317,7 +321,7 @@ class FinoTaskEnv(gym.Env):
             m, d = self.scene.sim.model._model, self.scene.sim.data._data
             make_fast(m)
             h, w = self._frame_shape
-            crop = CROP_BOX if self.sensors.size == 224 else None
+            crop = None if self.sensors.size == 640 else CROP_BOX
             self._camera = RGBDCamera(m, d, "head", h, w, crop=crop, noise=self.sensors.depth_noise)
             if self.sensors.arm_camera:
                 self._arm_camera = RGBDCamera(m, d, self._arm_camera_name(), h, w, noise=False)

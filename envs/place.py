@@ -82,7 +82,7 @@ class PickPlaceEnv(FinoTaskEnv):
         self._drop = DropMonitor(self.scene.body_ids["pick"])
         self._others = [DisplacementMonitor(n, self.scene.body_pos(n)) for n in ("row0", "row1")]
         self._settle = SettleTracker()
-        return Expert(wps, self.eef_pos(), down(0.0), self.dt)
+        return Expert(wps, self.eef_pos(), self.eef_rot(), self.dt)
 
     def _monitor(self, t):
         self._drop_update(self._drop, "pick", t)

@@ -77,7 +77,7 @@ class PushEnv(FinoTaskEnv):
         self._settle = SettleTracker()
         self._tip_start = None
         self._max_tilt = 0.0
-        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), down(0.0), self.dt)
+        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
     def _monitor(self, t):
         self._block.update(t, self.scene.body_pos("block"), self.scene.body_xmat("block"))

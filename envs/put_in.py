@@ -94,7 +94,7 @@ class PlaceInEnv(FinoTaskEnv):
         self._bin = DisplacementMonitor("bin", self.scene.body_pos("bin"))
         self._settle = SettleTracker()
         self._escaped = {}
-        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), down(0.0), self.dt)
+        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
     def _inside(self, pos) -> bool:
         rel = pos[:2] - self.scene.body_pos("bin")[:2]

@@ -82,7 +82,7 @@ class PutOnEnv(FinoTaskEnv):
         self._settle = SettleTracker()
         self._placed = None       # (t, z) when the cube was let go touching the tower
         self._fall = None
-        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), down(0.0), self.dt)
+        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
     def _monitor(self, t):
         self._drop_update(self._drop, "pick", t)

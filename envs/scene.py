@@ -48,6 +48,7 @@ class BodySpec:
     solref: str = "0.01 1"
     free: bool = True
     priority: int = 1
+    damping: float = 0.0      # free-joint damping: rolling resistance for beads (spheres roll forever otherwise)
 
     def inertia(self) -> tuple:
         """Diagonal inertia of the bounding box of all parts (a fine approximation here)."""
@@ -67,7 +68,9 @@ class BodySpec:
     def to_xml(self) -> ET.Element:
         body = ET.Element("body", name=self.name, pos=" ".join(f"{v:.5f}" for v in self.pos))
         if self.free:
-            ET.SubElement(body, "freejoint", name=f"{self.name}_joint")
+            j = ET.SubElement(body, "joint", name=f"{self.name}_joint", type="free")
+            if self.damping:
+                j.set("damping", f"{self.damping:g}")
         ET.SubElement(body, "inertial", pos="0 0 0", mass=f"{self.mass:.5f}",
                       diaginertia=" ".join(f"{v:.3e}" for v in self.inertia()))
         rgba = " ".join(f"{v:.3f}" for v in self.rgba)
@@ -87,7 +90,7 @@ def box(name, half, mass, **kw) -> BodySpec:
 
 
 def cup(name, radius, height, mass, wall=0.004, segments=16, tab=False, **kw) -> BodySpec:
-    """An open cylindrical cup (ring of wall segments + bottom); ``tab`` adds a grip tab at -x."""
+    """An open cylindrical cup (ring of wall segments + bottom); ``tab`` adds a grip tab at +y."""
     half_w = radius * math.tan(math.pi / segments) + 0.0015
     parts = [Part("cylinder", (radius, 0.003), (0, 0, -height / 2 + 0.003), name="bottom")]
     for k in range(segments):
@@ -95,7 +98,7 @@ def cup(name, radius, height, mass, wall=0.004, segments=16, tab=False, **kw) ->
         r = radius - wall / 2
         parts.append(Part("box", (wall / 2, half_w, height / 2), (r * math.cos(a), r * math.sin(a), 0.0), (0, 0, a)))
     if tab:
-        parts.append(Part("box", (0.006, 0.012, 0.03), (-radius - 0.006, 0.0, height / 2 + 0.01), name="tab"))
+        parts.append(Part("box", (0.012, 0.006, 0.03), (0.0, radius + 0.006, height / 2 + 0.01), name="tab"))
     return BodySpec(name, parts, mass, **kw)
 
 
@@ -114,10 +117,12 @@ def container(name, half_inner, wall_height, mass, wall=0.006, **kw) -> BodySpec
 
 
 def bead(name, radius, mass, **kw) -> BodySpec:
-    kw.setdefault("condim", 1)
-    kw.setdefault("friction", 0.3)
+    kw.setdefault("condim", 3)
+    kw.setdefault("friction", 0.5)
+    kw.setdefault("damping", 2e-4)
     kw.setdefault("solref", "0.004 1")
     kw.setdefault("material", "bead")
+    kw.setdefault("priority", 2)  # bead contact parameters (condim 1) win over the cup's
     kw.setdefault("rgba", (0.93, 0.86, 0.65, 1.0))
     return BodySpec(name, [Part("sphere", (radius,))], mass, **kw)
 

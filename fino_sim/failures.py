@@ -20,7 +20,7 @@ MAGNITUDES: dict[tuple[str, str], tuple[str, str, float, float]] = {
     ("place", "mislocalize"): ("placement offset", "cm", 1.0, 8.0),
     ("pour", "spill"): ("pour offset from target cup", "cm", 2.0, 12.0),
     ("pour", "drop"): ("height at which the grip fails", "cm", 3.0, 12.0),
-    ("pour", "collision"): ("approach offset into target cup", "cm", 9.0, 0.0),
+    ("pour", "collision"): ("carry height above target cup rim", "cm", 4.0, -4.0),
     ("put_in", "mislocalize"): ("placement offset from container", "cm", 1.0, 9.0),
     ("put_in", "drop"): ("height at which the grip fails", "cm", 3.0, 12.0),
     ("put_in", "collision"): ("carry height above container rim", "cm", 4.0, -3.0),

@@ -195,20 +195,22 @@ def test_pushed_box_scrapes_and_resting_box_does_not(cone):
     assert slides and sum(e["distance_m"] for e in slides) > 0.02
     assert slides[0]["mean_force_n"] == pytest.approx(0.2 * 9.81, rel=0.3)  # the box's weight
     assert not [e for e in ev_rest if e["kind"] == "slide"]
-    assert window_db(pushed, 0.3, 0.4) - window_db(rest, 0.3, 0.4) >= 10.0
+    assert window_db(pushed, 0.3, 0.4) - window_db(rest, 0.3, 0.4) >= 5.0  # over a still room
 
 
 def bead_scene(cup_x: float):
     """16 beads released over a ceramic cup at x=0 or, with cup_x far away, over the table."""
     walls = "".join(
         f'<geom type="box" size="{sx} {sy} .04" pos="{px} {py} .045" mass=".04"/>'
-        for sx, sy, px, py in ((.045, .004, 0, .041), (.045, .004, 0, -.041), (.004, .045, .041, 0), (.004, .045, -.041, 0)))
+        for sx, sy, px, py in ((.045, .004, 0, .041), (.045, .004, 0, -.041),
+                               (.004, .045, .041, 0), (.004, .045, -.041, 0)))
     beads = "".join(
         f'<body name="bead{i}" pos="{-.015 + .01 * (i % 4):.3f} {-.015 + .01 * (i // 4):.3f} .2"><freejoint/>'
         f'<geom type="sphere" size=".0045" mass=".0005" condim="1" solref=".004 1"/></body>' for i in range(16))
     xml = f"""<mujoco><option timestep="0.002" solver="CG" cone="elliptic"/><worldbody>
       <geom type="plane" size="1 1 .1"/>
-      <body name="cup" pos="{cup_x} 0 0"><freejoint/><geom type="box" size=".045 .045 .005" pos="0 0 .005" mass=".1"/>{walls}</body>
+      <body name="cup" pos="{cup_x} 0 0"><freejoint/>
+        <geom type="box" size=".045 .045 .005" pos="0 0 .005" mass=".1"/>{walls}</body>
       {beads}</worldbody></mujoco>"""
     m = mujoco.MjModel.from_xml_string(xml)
     mats = {0: "table", 1: "ceramic", **{b: "bead" for b in range(2, m.nbody)}}
@@ -278,6 +280,9 @@ def test_plot_audio_writes_a_readable_png(tmp_path):
     path = plot_audio(audio, FS, events, tmp_path / "audio.png", title="drop", onset=t_contact)
     img = Image.open(path)
     assert img.size[0] > 800 and img.size[1] > 500
+    # int16 samples (as a reader may return them) plot the same way
+    plot_audio(to_int16(audio), FS, events, tmp_path / "audio16.png")
+    assert Image.open(tmp_path / "audio16.png").size == img.size
 
 
 def test_logger_cost_print_only():

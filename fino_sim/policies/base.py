@@ -54,7 +54,7 @@ class Expert:
 
     settle_time = 1.0  # seconds of stillness after the plan, so outcomes are physically settled
     tol = 0.006
-    max_wait = 1.0
+    max_wait = 0.5
     ki = 0.15
 
     def __init__(self, waypoints: list[Waypoint], start_pos, start_rot: Rotation, dt: float):

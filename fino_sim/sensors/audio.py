@@ -22,20 +22,26 @@ Sources (each driven by the logged simulation, never by the injected intent):
   direct-to-reverberant ratio from ``drr_db_range``), room noise (pink), robot cooling fans,
   mains hum, microphone self-noise, a per-episode gain and the microphone's band limits.
 
-Level calibration (dBFS re full scale 1.0 = int16 32767; ``to_int16`` writes that scale):
+Level calibration (dBFS re full scale 1.0 = int16 32767; ``to_int16`` writes that scale). A real
+16-bit recording has its background far above the quantization floor and loud events just below
+clipping; the defaults place them so (figures measured with ``AudioConfig()`` over 6-10 seeds on
+the raw MuJoCo scenes of ``tests/test_audio.py``; reproduce with the calls there):
 
 * int16 quantization: 1 LSB = -90.3 dBFS, quantization noise ~ -101 dBFS RMS.
-* background: room noise -66..-56, fans -62..-52, hum -80..-64, mic self-noise -82..-74 dBFS RMS:
-  together about -55..-50 dBFS RMS (60-100 LSB RMS), i.e. 35-50 dB above the quantization floor,
-  like a PS3-Eye-class USB microphone in a lab with a robot powered on.
-* robot whine: -40..-30 dBFS RMS with every joint at 1 rad/s; the dominant background while the
-  arm moves (scripted motions run at 0.1-0.6 rad/s, hence -50..-35 dBFS).
-* impacts: ``level_dbfs`` = -18 dBFS is the peak of a 5 cm, 0-dB-loudness body ringing after a
-  1 m/s velocity change. Measured with the tests' scenes (median over seeds, ``AudioConfig()``):
-  a 0.2 kg wooden box dropped 15 cm onto a table peaks near -12 dBFS and a 30 cm drop near
-  -8 dBFS, so the episode gain (+-4 dB) keeps loud drops below clipping; a gentle placement at
-  3 cm/s stays ~35 dB lower, near the background. Clipped samples are clipped (never wrapped)
-  and counted in the info dict.
+* background (robot still): room noise -66..-56, fans -62..-52, hum -80..-64, mic self-noise
+  -82..-74 dBFS RMS, gain +-4 dB: measured -62..-52 dBFS RMS (median -56, ~50 LSB RMS), i.e.
+  40-50 dB above the quantization floor, like a USB webcam microphone in a lab next to a
+  powered robot.
+* robot whine: ``whine_dbfs_range`` -44..-34 dBFS RMS with every joint at 1 rad/s; all 7 joints
+  at 0.3 rad/s measured -46..-34 dBFS (median -41): the dominant background while the arm moves.
+* impacts: ``level_dbfs`` = -14 dBFS is the peak of a 5 cm, 0-dB-loudness body ringing after a
+  1 m/s velocity change. A 0.2 kg wooden box dropped 15 cm on the table peaks at -7 dBFS
+  (median; max -3), 30 cm at -3 (max 0, clipping < 0.01 % of a 0.8 s clip); ceramic and metal
+  are ~1-3 dB quieter than wood, plastics and cardboard 5-12 dB. The same box placed at 3 cm/s
+  is 13-33 dB quieter over the 300 ms after contact (robot moving at 0.1-0.3 rad/s in both).
+  Clipped samples are clipped (never wrapped) and counted (``return_info=True``).
+* scraping: ``scrape_db`` = +15 makes a 0.3 kg hard-plastic box pushed at 0.12 m/s scrape at
+  -45..-36 dBFS RMS (median -40): audible over a slowly moving arm, far below a drop.
 
 FINO-Net's front end reads ``to_int16(audio).astype(np.float32)`` without normalization, so these
 absolute levels set its first MFCC.
@@ -211,7 +217,7 @@ class AudioConfig:
     gripper_hz_per_speed: Range = (3000.0, 8000.0)
     highpass_hz_range: Range = (60.0, 120.0)
     lowpass_hz_range: Range = (6500.0, 7600.0)
-    scrape_db: float = 24.0                   # scraping level offset (see module doc)
+    scrape_db: float = 15.0                   # scraping level offset (see module doc)
     min_slide_power_w: float = 1e-3           # slides with mean normal force x speed below are silent
     scrape_ref_speed: float = 0.1             # m/s
     scrape_speed_exponent: float = 1.0        # level ~ 20*exponent*log10(v/v_ref) dB
@@ -230,7 +236,8 @@ class AudioConfig:
                     or f.name in ("whine_hz_per_rad_s", "gripper_hz_per_speed"):
                 if len(v) != 2 or not v[0] <= v[1]:
                     raise ValueError(f"AudioConfig.{f.name} must be (low, high) with low <= high, got {v!r}")
-        positive = ("min_slide_power_w", "whine_ref_speed", "gripper_ref_speed", "scrape_ref_speed", "scrape_dx_m", "max_ring_s")
+        positive = ("min_slide_power_w", "whine_ref_speed", "gripper_ref_speed", "scrape_ref_speed",
+                    "scrape_dx_m", "max_ring_s")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"AudioConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -239,6 +246,8 @@ class AudioConfig:
         if not self.lowpass_hz_range[1] < 0.5 * self.sample_rate:
             raise ValueError(f"AudioConfig.lowpass_hz_range {self.lowpass_hz_range} must stay below "
                              f"Nyquist ({0.5 * self.sample_rate} Hz)")
+        if not self.mains_hz or min(self.mains_hz) <= 0:
+            raise ValueError(f"AudioConfig.mains_hz must list mains frequencies > 0, got {self.mains_hz!r}")
         if not 0 <= self.freq_jitter < 0.5:
             raise ValueError(f"AudioConfig.freq_jitter must be in [0, 0.5), got {self.freq_jitter!r}")
 

@@ -16,21 +16,33 @@ def _mel_db(audio: np.ndarray, sample_rate: int):
     import librosa
 
     hop = max(sample_rate // 250, 1)  # 4 ms columns
-    mel = librosa.feature.melspectrogram(y=audio.astype(np.float32), sr=sample_rate, n_fft=1024,
-                                         hop_length=hop, n_mels=80, fmax=sample_rate / 2, power=2.0)
+    n_fft = 512  # 32 ms: onsets smear by at most +-16 ms
+    mel = librosa.feature.melspectrogram(y=audio.astype(np.float32), sr=sample_rate, n_fft=n_fft,
+                                         hop_length=hop, n_mels=64, fmax=sample_rate / 2, power=2.0)
     # dB re full scale: a full-scale sine has a power of ~(n_fft/4)^2 in its band.
-    return librosa.power_to_db(mel, ref=(1024 / 4) ** 2, amin=1e-12, top_db=None), hop
+    return librosa.power_to_db(mel, ref=(n_fft / 4) ** 2, amin=1e-12, top_db=None), hop
 
 
 def plot_audio(audio: np.ndarray, sample_rate: int, events: list[dict], path, title: Optional[str] = None,
                onset: Optional[float] = None) -> Path:
-    """Write a PNG: waveform, log-mel spectrogram and the events on one time axis; returns the path."""
+    """Write a PNG: waveform, log-mel spectrogram and the events on one time axis; returns the path.
+
+    ``audio``: float samples at full scale 1 (or int16 samples; a (samples, channels) array is
+    mixed down); ``events``: the dicts of :func:`fino_sim.sensors.audio.synthesize` (any event
+    without a known ``kind`` is skipped); ``onset``: a failure onset (s) drawn as a dashed line.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    audio = np.asarray(audio, np.float64).ravel()
+    audio = np.asarray(audio)
+    if np.issubdtype(audio.dtype, np.integer):  # int16 samples: back to full scale 1
+        audio = audio / 32767.0
+    audio = np.asarray(audio, np.float64)
+    if audio.ndim == 2:  # (samples, channels) as soundfile reads a stereo WAV: plot the mix
+        audio = audio.mean(axis=1)
+    audio = audio.ravel()
     if audio.size == 0:
         raise ValueError("plot_audio: audio is empty")
     if not sample_rate > 0:
@@ -44,7 +56,8 @@ def plot_audio(audio: np.ndarray, sample_rate: int, events: list[dict], path, ti
     ax_w.set_ylabel("amplitude\n(full scale 1)")
     peak = float(np.abs(audio).max())
     rms = float(np.sqrt(np.mean(audio ** 2)))
-    ax_w.text(0.995, 0.95, f"peak {20 * np.log10(max(peak, 1e-12)):.1f} dBFS, RMS {20 * np.log10(max(rms, 1e-12)):.1f} dBFS",
+    level = f"peak {20 * np.log10(max(peak, 1e-12)):.1f} dBFS, RMS {20 * np.log10(max(rms, 1e-12)):.1f} dBFS"
+    ax_w.text(0.995, 0.95, level,
               transform=ax_w.transAxes, va="top", ha="right", fontsize=8, bbox=dict(fc="white", alpha=0.7, lw=0))
 
     import librosa.display

@@ -240,19 +240,19 @@ class ContactLogger:
             pos, nrm, step, cg, geom, row = pos[keep], nrm[keep], step[keep], cg[keep], geom[keep], row[keep]
         fn = efc[row]
         # Point velocities v(p) = v + w x (p - c), from the com-based cvel [w, v] about c = subtree_com
-        # of the body's root.
+        # of the body's root; per body and substep v0 = v - w x c is the velocity field at the origin.
         nb = self.model.nbody
         cvel = np.concatenate([b[6] for b in buf])          # (S * nbody, 6)
         com = np.concatenate([b[7] for b in buf])           # (S * nbody, 3)
-        body = self._geom_body[geom] + (step * nb)[:, None]  # (M, 2) rows of cvel
-        root = self._root[self._geom_body[geom]] + (step * nb)[:, None]
-        cv = cvel[body]
-        v = cv[..., 3:] + np.cross(cv[..., :3], pos[:, None, :] - com[root])
-        vrel = v[:, 1] - v[:, 0]
+        w = cvel[:, :3]
+        v0 = cvel[:, 3:] - np.cross(w, com[self._root_rows(len(buf))])
+        base = step * nb
+        i1, i2 = self._geom_body[geom[:, 0]] + base, self._geom_body[geom[:, 1]] + base
+        vrel = v0[i2] - v0[i1] + np.cross(w[i2] - w[i1], pos)
         vn = np.einsum("ij,ij->i", vrel, nrm)              # normal points from geom1 to geom2
         approach = -vn
         vt = np.sqrt(np.maximum(np.einsum("ij,ij->i", vrel, vrel) - vn * vn, 0.0))
-        lo, hi = cg.min(1), cg.max(1)
+        lo, hi = np.minimum(cg[:, 0], cg[:, 1]), np.maximum(cg[:, 0], cg[:, 1])
         key = lo * self._nc + hi
         order = np.argsort(key * len(buf) + step, kind="stable")
         gk = (key * len(buf) + step)[order]
@@ -284,6 +284,13 @@ class ContactLogger:
             k = pair[slide]
             self._slides.append(np.stack([t[slide], self._cbody[k // self._nc], self._cbody[k % self._nc],
                                           fsum[slide], vts[slide]]))
+
+    def _root_rows(self, steps: int) -> np.ndarray:
+        """Row of each (substep, body)'s root in the stacked subtree_com of ``steps`` substeps."""
+        if getattr(self, "_rows_cache", (0,))[0] != steps:
+            nb = self.model.nbody
+            self._rows_cache = (steps, (np.arange(steps)[:, None] * nb + self._root[None, :]).ravel())
+        return self._rows_cache[1]
 
     def _impacts(self, cand, new, pair, t, app, order, starts, ends, approach, geom, pos) -> None:
         """Log candidate impacts in time order, enforcing the re-impact refractory time per pair."""

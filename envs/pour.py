@@ -1,0 +1,151 @@
+"""Pour (FAILURE action folder ``pour``)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fino_sim.policies import pour as expert
+from fino_sim.policies.base import Expert, down
+
+from .base import WORKSPACE, FinoTaskEnv
+from .physics import DisplacementMonitor, DropMonitor
+from .scene import TABLE_TOP_Z, bead, cup
+
+MAX_BEADS = 64
+SRC_R, SRC_H = 0.03, 0.08
+DST_R, DST_H = 0.045, 0.06
+TAB = np.array([0.0, SRC_R + 0.006, SRC_H / 2 + 0.01])    # grip point (tab centre) in the cup frame
+LIP = np.array([0.0, -SRC_R, SRC_H / 2])                  # the rim point the beads leave over
+PARK = np.array([1.5, 1.5, 0.0])                            # unused beads rest on the floor here
+
+
+class PourEnv(FinoTaskEnv):
+    """Pour beads from a cup into another cup.
+
+    **Task.** On a teal cloth, a red cup with a grip tab holds 30–64 cream-coloured beads
+    (chickpea-like, 8–10 mm). The robot grips the tab, lifts the cup beside a wider red target
+    cup, tilts it (about 110–125°) so the beads run into the target, untilts it and puts it back.
+
+    **Randomization (per seed).** Number of beads (30–64), bead size (8–10 mm) and mass,
+    cup positions (±1.5 cm), cup masses and colours, cloth tint; expert speeds, pour angle and
+    timing, heights; lighting, camera jitter.
+
+    **Success.** At most 2 beads (and under 5%) land outside the cups, the target cup stays
+    put and the source cup is not dropped.
+
+    **Failures (detected from physics).** ``spill`` — 3 or more beads (≥5%) landed on the
+    table; ``drop`` — the cup left the fingers and fell more than 5 cm; ``collision`` — the
+    target cup was pushed more than 2 cm or tipped over 20°.
+    Injectable modes: ``spill`` (pour offset from the target), ``drop``, ``collision``
+    (carry height below the target cup's rim).
+    """
+
+    task_name = "pour"
+    solver = "CG"
+    table_rgba = (0.1, 0.47, 0.47, 1.0)
+    horizon_s = 22.0
+
+    def _bodies(self):
+        bodies = [
+            cup("src", SRC_R, SRC_H, 0.06, tab=True, rgba=(0.8, 0.1, 0.1, 1), material="hard_plastic", friction=1.2,
+                pos=(0.3, 0.6, 0.9)),
+            cup("dst", DST_R, DST_H, 0.12, rgba=(0.75, 0.08, 0.1, 1), material="hard_plastic", friction=0.8,
+                pos=(0.5, 0.6, 0.9), segments=20),
+        ]
+        bodies += [bead(f"bead{i}", 0.0045, 0.0005, pos=tuple(PARK + [0.012 * i, 0, 0])) for i in range(MAX_BEADS)]
+        return bodies
+
+    def _initialize(self, rng):
+        m = self.scene.sim.model._model
+        c = WORKSPACE + rng.uniform(-0.015, 0.015, 2)
+        src_xy = c + [0.0, 0.07] + rng.uniform(-0.01, 0.01, 2)
+        dst_xy = c + [0.0, -0.08] + rng.uniform(-0.01, 0.01, 2)
+        self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005])
+        self.scene.set_pose("dst", np.r_[dst_xy, TABLE_TOP_Z + DST_H / 2 + 0.0005])
+        for name, base in (("src", (0.8, 0.1, 0.1)), ("dst", (0.75, 0.08, 0.1))):
+            b = self.scene.body_ids[name]
+            g0, ng = m.body_geomadr[b], m.body_geomnum[b]
+            m.geom_rgba[g0:g0 + ng, :3] = np.clip(np.array(base) + rng.uniform(-0.08, 0.08, 3), 0, 1)
+        n = int(rng.integers(30, MAX_BEADS + 1))
+        radius = rng.uniform(0.004, 0.005)
+        bead_mass = rng.uniform(0.0004, 0.0007)
+        pts = _bead_grid(n, SRC_R - 0.004 - radius, radius)
+        for i in range(MAX_BEADS):
+            name = f"bead{i}"
+            b = self.scene.body_ids[name]
+            g = m.body_geomadr[b]
+            active = i < n
+            m.geom_size[g, 0] = radius
+            m.geom_rbound[g] = radius
+            m.geom_aabb[g] = [0, 0, 0, radius, radius, radius]
+            m.body_mass[b] = bead_mass
+            m.body_inertia[b] = 0.4 * bead_mass * radius ** 2 * 3  # x3: keeps the tiny spheres' spin stable
+            m.geom_rgba[g, 3] = 1.0 if active else 0.0
+            pos = np.r_[src_xy, TABLE_TOP_Z + 0.007] + pts[i] if active else PARK + [0.012 * i, 0, radius]
+            self.scene.set_pose(name, pos)
+        self.n_beads = n
+        self.bead_ids = np.array([self.scene.body_ids[f"bead{i}"] for i in range(n)])
+        self.bead_radius = radius
+        self.layout = {
+            "tab": np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2] + TAB,
+            "target": np.r_[dst_xy, TABLE_TOP_Z],
+            "target_rim": TABLE_TOP_Z + DST_H,
+            "grip_to_bottom": TAB[2] + SRC_H / 2,
+            "away": np.array([1.0, 0.0]),
+        }
+        return {"beads": n, "bead_radius_m": round(float(radius), 5), "bead_mass_kg": round(float(bead_mass), 5),
+                "src_xy": [round(float(v), 4) for v in src_xy], "dst_xy": [round(float(v), 4) for v in dst_xy]}
+
+    def _expert(self, rng):
+        self.layout["home"] = self.eef_pos()
+        self.params = expert.sample_params(rng)
+        self.layout["lip_vec"] = LIP - TAB
+        self._drop = DropMonitor(self.scene.body_ids["src"])
+        self._dst = DisplacementMonitor("dst", self.scene.body_pos("dst"))
+        self._first_on_table = None
+        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
+
+    def _beads_out(self) -> np.ndarray:
+        """Mask of beads resting outside both cups at table level (or fallen below it)."""
+        p = self.scene.sim.data.body_xpos[self.bead_ids]
+        low = p[:, 2] < TABLE_TOP_Z + self.bead_radius + 0.004
+        d_src = np.linalg.norm(p[:, :2] - self.scene.body_pos("src")[:2], axis=1)
+        d_dst = np.linalg.norm(p[:, :2] - self.scene.body_pos("dst")[:2], axis=1)
+        return low & (d_src > SRC_R) & (d_dst > DST_R)
+
+    def _monitor(self, t):
+        self._drop_update(self._drop, "src", t)
+        self._dst.update(t, self.scene.body_pos("dst"), self.scene.body_xmat("dst"))
+        if self._first_on_table is None and self._beads_out().any():
+            self._first_on_table = t
+
+    def _evaluate(self):
+        out = int(self._beads_out().sum())
+        p = self.scene.sim.data.body_xpos[self.bead_ids]
+        in_dst = int((np.linalg.norm(p[:, :2] - self.scene.body_pos("dst")[:2], axis=1) < DST_R).sum())
+        events = []
+        spilled = out >= max(3, int(np.ceil(0.05 * self.n_beads)))
+        if spilled:
+            events.append({"time": self._first_on_table, "type": "spill", "beads_out": out, "beads": self.n_beads})
+        hit = self._dst.max_disp > 0.02 or self._dst.max_tilt > 20
+        if hit:
+            events.append({"time": self._dst.first_move, "type": "collision", "body": "dst",
+                           "displacement_m": round(self._dst.max_disp, 4)})
+        goal = {"no_spill": not spilled, "target_undisturbed": not hit, "poured": in_dst >= 0.6 * self.n_beads}
+        self.pour_counts = {"in_target": in_dst, "on_table": out, "beads": self.n_beads}
+        return goal, events
+
+
+def _bead_grid(n: int, r_max: float, radius: float) -> np.ndarray:
+    """Bead centres in loose layers inside a cylinder of radius ``r_max`` (cup frame, z from the floor)."""
+    step = 2 * radius + 0.0012
+    k = int(np.ceil(r_max / step))
+    layer = [(x, y) for x in np.arange(-k, k + 1) * step for y in np.arange(-k, k + 1) * step if x * x + y * y <= r_max ** 2]
+    pts = []
+    z = radius
+    while len(pts) < n:
+        for x, y in layer:
+            if len(pts) < n:
+                pts.append((x, y, z))
+        z += step
+    return np.array(pts)

@@ -1,0 +1,66 @@
+"""Scripted pour: grip the cup's tab, lift, move beside the target cup, tilt about x, untilt, put it back."""
+from __future__ import annotations
+
+import numpy as np
+
+from scipy.spatial.transform import Rotation
+
+from .base import Waypoint, down
+
+
+def sample_params(rng: np.random.Generator) -> dict:
+    return {
+        "speed": float(rng.uniform(0.16, 0.24)),
+        "slow": float(rng.uniform(0.08, 0.11)),
+        "above": float(rng.uniform(0.05, 0.08)),
+        "clear": float(rng.uniform(0.04, 0.06)),
+        "tilt": float(rng.uniform(1.9, 2.2)),          # rad, final pour angle
+        "tilt_time": float(rng.uniform(1.6, 2.2)),     # s
+        "pour_hold": float(rng.uniform(0.8, 1.2)),
+        "grip_time": float(rng.uniform(0.45, 0.6)),
+        "release_time": float(rng.uniform(0.3, 0.45)),
+    }
+
+
+def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
+    tab, home, lip_vec = layout["tab"], layout["home"], layout["lip_vec"]
+    mode = injection["mode"] if injection else None
+    r = down(0.0)  # fingers close across the tab (along y); the tilt about x is perpendicular to them
+    # The pour pivots about the cup's lip, held still above the target cup's mouth.
+    lip = np.r_[layout["target"][:2] + [0.0, 0.02], layout["target_rim"] + 0.06]
+    if mode == "spill":
+        lip[:2] += layout["away"] * injection["value"] / 100.0
+    angles = np.linspace(0.7, p["tilt"], 7)
+    grip_at = [lip - Rotation.from_rotvec([a, 0.0, 0.0]).apply(lip_vec) for a in angles]
+    carry_z = grip_at[0][2] + 0.03
+    if mode == "collision":
+        carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection["value"] / 100.0
+    above_start = np.r_[grip_at[0][:2], carry_z]
+    wps = [
+        Waypoint("reach", "approach", tab + [0, 0, p["above"]], r, -1.0, p["speed"]),
+        Waypoint("descend", "approach", tab, r, -1.0, p["slow"], hold=0.1),
+        Waypoint("grasp", "manipulate", tab, r, 1.0, p["slow"], hold=p["grip_time"]),
+    ]
+    if mode == "drop":
+        lift = tab + [0, 0, injection["value"] / 100.0]
+        wps += [Waypoint("lift", "manipulate", lift, r, 1.0, p["slow"]),
+                Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, 1.0, p["slow"], hold=0.3, event="inject")]
+    else:
+        wps.append(Waypoint("lift", "manipulate", np.r_[tab[:2], max(carry_z, grip_at[0][2] + 0.03)], r, 1.0, p["slow"]))
+    wps.append(Waypoint("carry", "manipulate", above_start, r, 1.0, p["speed"] * 0.7,
+                        event="inject" if mode in ("spill", "collision") else None))
+    dt_tilt = p["tilt_time"] / (len(angles) - 1)
+    for k, (a, g) in enumerate(zip(angles, grip_at)):
+        wps.append(Waypoint("tilt", "manipulate", g, down(0.0, tilt=a, tilt_axis=(1.0, 0.0, 0.0)), 1.0, p["slow"],
+                            min_time=dt_tilt if k else 0.8, hold=p["pour_hold"] if k == len(angles) - 1 else 0.0))
+    for a, g in zip(angles[-2::-2], grip_at[-2::-2]):
+        wps.append(Waypoint("untilt", "manipulate", g, down(0.0, tilt=a, tilt_axis=(1.0, 0.0, 0.0)), 1.0, p["slow"], min_time=0.25))
+    wps += [
+        Waypoint("raise", "manipulate", above_start, r, 1.0, p["slow"]),
+        Waypoint("return", "manipulate", np.r_[tab[:2], carry_z], r, 1.0, p["speed"] * 0.7),
+        Waypoint("lower", "manipulate", tab + [0, 0, 0.004], r, 1.0, p["slow"], hold=0.1),
+        Waypoint("release", "manipulate", tab + [0, 0, 0.004], r, -1.0, p["slow"], hold=p["release_time"]),
+        Waypoint("withdraw", "retreat", tab + [0, 0, p["above"]], r, -1.0, p["slow"]),
+        Waypoint("home", "retreat", home, r, -1.0, p["speed"]),
+    ]
+    return wps
