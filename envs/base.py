@@ -183,7 +183,8 @@ class FinoTaskEnv(gym.Env):
         self.scene.reset()
         self._grip_fault(False)
         sim = self.scene.sim
-        self._t0 = sim.data.time
+        sim.data.time = 0.0  # the episode clock: frames, events, phases and audio all start here
+        self._t0 = 0.0
         self.events: list[dict] = []
         self.injection = None
         if failure is not None:
@@ -199,7 +200,9 @@ class FinoTaskEnv(gym.Env):
         self.proprio_log, self.action_log, self.step_times = [], [], []
         self.invalid_reason = None
         self.done = False
+        self.audio_result = None
         self._start_sensors(rng)
+        self._start_audio(np.random.default_rng(int(rng.integers(2**63))))
         self._capture(force=True)
         return self._obs(), self._info()
 
@@ -228,6 +231,7 @@ class FinoTaskEnv(gym.Env):
         if terminated or truncated:
             self.done = True
             info.update(self.outcome())
+            self._finish_audio()
             reward = float(info["label"] == 0) if info["label"] is not None else 0.0
         return self._obs(), reward, terminated, truncated, info
 
@@ -351,8 +355,47 @@ class FinoTaskEnv(gym.Env):
         if self._arm_camera is not None:
             self.arm_frames.append(self._arm_camera.render(None)[0])
 
+    def _body_materials(self) -> dict[int, str]:
+        """Sounding bodies: the table top, every task object (its BodySpec material), the robot."""
+        m = self.scene.sim.model
+        mats = {int(b): "robot" for b in self.robot_bodies}
+        mats[m.body_name2id("table")] = "table"
+        for spec in self.scene._bodies:
+            mats[self.scene.body_ids[spec.name]] = spec.material
+        return mats
+
+    def _start_audio(self, rng: np.random.Generator) -> None:
+        self.scene.substep_hook = None
+        if not self.use_audio:
+            return
+        from fino_sim.sensors.audio import RobotSoundLog
+        from fino_sim.sensors.contacts import ContactLogger
+
+        if not hasattr(self, "_materials"):
+            self._materials = self._body_materials()
+        self._audio_rng = rng
+        self._contacts = ContactLogger(self.scene.sim.model, self._materials, rng=rng)
+        self._contacts.prime(self.scene.sim.data)
+        self._robot_sound = RobotSoundLog()
+        self.scene.substep_hook = lambda: self._contacts.record(self.scene.sim.data)
+        r = self._r
+        n_arm = len(self._arm_qpos)
+        self._arm_qvel = np.array(r._ref_joint_vel_indexes[:n_arm])
+        self._grip_qvel = np.array(r._ref_gripper_joint_vel_indexes["right"])
+
     def _after_step(self, t: float) -> None:
-        """Hook for per-step sensor logging (audio)."""
+        if self.use_audio:
+            qv = self.scene.sim.data.qvel
+            self._robot_sound.append(t, qv[self._arm_qvel], qv[self._grip_qvel])
+
+    def _finish_audio(self) -> None:
+        if not self.use_audio or self.invalid_reason is not None:
+            return
+        from fino_sim.sensors.audio import synthesize
+
+        audio, events, info = synthesize(self._contacts, self._robot_sound, self.time, self._audio_rng, return_info=True)
+        self.audio_result = (audio, events)
+        self.randomization["audio"] = {k: v for k, v in info.items() if isinstance(v, (int, float, str, list, dict))}
 
     def _obs(self) -> dict:
         h, w = self._frame_shape

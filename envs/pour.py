@@ -115,7 +115,11 @@ class PourEnv(FinoTaskEnv):
 
     def _monitor(self, t):
         self._drop_update(self._drop, "src", t)
+        moved_before = self._dst.first_move is not None
         self._dst.update(t, self.scene.body_pos("dst"), self.scene.body_xmat("dst"))
+        if not moved_before and self._dst.first_move is not None:
+            m = self.scene.sim.model._model
+            self._dst_hit_by = sorted({m.body(int(b)).name for b in self._contacts_of(self.scene.body_ids["dst"])})
         if self._first_on_table is None and self._beads_out().any():
             self._first_on_table = t
 
@@ -130,7 +134,8 @@ class PourEnv(FinoTaskEnv):
         hit = self._dst.max_disp > 0.02 or self._dst.max_tilt > 20
         if hit:
             events.append({"time": self._dst.first_move, "type": "collision", "body": "dst",
-                           "displacement_m": round(self._dst.max_disp, 4)})
+                           "displacement_m": round(self._dst.max_disp, 4), "max_tilt_deg": round(self._dst.max_tilt, 1),
+                           "touching": self._dst_hit_by})
         goal = {"no_spill": not spilled, "target_undisturbed": not hit, "poured": in_dst >= 0.6 * self.n_beads}
         self.pour_counts = {"in_target": in_dst, "on_table": out, "beads": self.n_beads}
         return goal, events

@@ -118,8 +118,8 @@ def container(name, half_inner, wall_height, mass, wall=0.006, **kw) -> BodySpec
 
 def bead(name, radius, mass, **kw) -> BodySpec:
     kw.setdefault("condim", 3)
-    kw.setdefault("friction", 0.5)
-    kw.setdefault("damping", 2e-4)
+    kw.setdefault("friction", 0.15)   # slides out of a cup tilted past ~10 deg beyond horizontal
+    kw.setdefault("damping", 5e-5)    # its angular part is the rolling resistance
     kw.setdefault("solref", "0.004 1")
     kw.setdefault("material", "bead")
     kw.setdefault("priority", 2)  # bead contact parameters (condim 1) win over the cup's

@@ -14,7 +14,7 @@ def sample_params(rng: np.random.Generator) -> dict:
         "slow": float(rng.uniform(0.08, 0.11)),
         "above": float(rng.uniform(0.05, 0.08)),
         "clear": float(rng.uniform(0.04, 0.06)),
-        "tilt": float(rng.uniform(1.9, 2.2)),          # rad, final pour angle
+        "tilt": float(rng.uniform(2.1, 2.4)),          # rad, final pour angle
         "tilt_time": float(rng.uniform(1.6, 2.2)),     # s
         "pour_hold": float(rng.uniform(0.8, 1.2)),
         "grip_time": float(rng.uniform(0.45, 0.6)),
@@ -27,7 +27,7 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
     mode = injection["mode"] if injection else None
     r = down(0.0)  # fingers close across the tab (along y); the tilt about x is perpendicular to them
     # The pour pivots about the cup's lip, held still above the target cup's mouth.
-    lip = np.r_[layout["target"][:2] + [0.0, 0.02], layout["target_rim"] + 0.06]
+    lip = np.r_[layout["target"][:2] + [0.0, 0.02], layout["target_rim"] + 0.075]
     if mode == "spill":
         lip[:2] += layout["away"] * injection["value"] / 100.0
     angles = np.linspace(0.7, p["tilt"], 7)

@@ -1,0 +1,215 @@
+"""The ``fino-sim`` command: one verb per job (validate, generate, show, stats).
+
+Every verb's help ends with an example. Bad input (unknown task, mode or robot, a missing
+dataset folder, ...) prints ``fino-sim: error: <message>`` on stderr and exits with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import textwrap
+from dataclasses import fields
+from pathlib import Path
+from typing import Optional, Sequence
+
+from .validate import quiet_robosuite_logs
+
+PROG = "fino-sim"
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130      # 128 + SIGINT, what a shell reports for Ctrl-C
+
+
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Shows defaults, except for flags and options whose default is None (their help says it)."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
+# ----------------------------------------------------------------------------- verbs
+def cmd_validate(args) -> int:
+    """Run episodes without injection and with every failure mode of each task (physics only) and print a
+    markdown table of success/failure rates, dominant failure type, onset, near misses, invalid episodes and
+    seconds per episode, then the acceptance check (the exit status is 0 even when criteria fail).
+
+    example:
+      fino-sim validate --task all --seeds 50 --robot Baxter
+      fino-sim validate --task place,pour --seeds 5 --robot Panda --severities 1.0 --workers 2
+    """
+    import time
+
+    from .validate import check_acceptance, default_workers, format_table, unchecked_criteria, validate
+
+    workers = default_workers() if args.workers is None else args.workers
+    t0 = time.perf_counter()
+    rows = validate(args.task, args.seeds, robot=args.robot, severities=args.severities,
+                    workers=workers, progress=not args.no_progress)
+    wall = time.perf_counter() - t0
+    print(format_table(rows))
+    episodes = sum(r["n"] for r in rows)
+    print(f"\n{episodes} episodes, robot {args.robot}, {workers} worker(s), {wall:.1f} s wall; "
+          f"s/episode excludes building the envs ({sum(r['build_s'] for r in rows):.1f} s in all)")
+    violated = check_acceptance(rows)
+    for note in unchecked_criteria(rows):
+        print(f"not checked: {note}")
+    if violated:
+        print(f"\nacceptance: {len(violated)} criteria violated:")
+        print("\n".join(f"  - {v}" for v in violated))
+    else:
+        print("\nacceptance: all criteria met (clean success >= 90%, failure >= 90% at severity 1.0 with the aimed "
+              "type dominant, invalid <= 1%)")
+    return 0
+
+
+def cmd_generate(args) -> int:
+    """Simulate episodes (RGB-D frames, contact audio, physics labels) and write them in the FAILURE dataset
+    layout. Re-running the same command resumes: finished episodes are kept, missing ones generated.
+
+    example:
+      fino-sim generate --task all --n 2 --robot Panda --out data/sim
+      fino-sim generate --task pour --n 500 --out data/sim --failure-rate 0.6 --modes spill,drop --severity 0.3:1.0 --workers 2
+    """
+    from .data import generate as gen
+
+    config = gen.GenerateConfig(
+        tasks=args.task, n=args.n, out=args.out, failure_rate=args.failure_rate, modes=args.modes,
+        severity=args.severity, seed=args.seed, workers=args.workers, robot=args.robot, size=args.size,
+        fps=args.fps, arm_camera=args.arm_camera, twins=args.twins)
+    try:
+        summary = gen.generate(config, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; re-run the same command to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except RuntimeError as e:      # the output folder is locked by another run, or an episode stayed invalid
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 1
+    print(gen.summary_line(summary))
+    return 0
+
+
+def cmd_show(args) -> int:
+    """Look at a dataset: an animated GIF of one bag (RGB | depth, phase and label overlaid) plus its audio
+    plot, or a contact sheet of several episodes (first / middle / last frame, label, failure type).
+
+    example:
+      fino-sim show data/sim --bag pour/12 --out show/
+      fino-sim show data/sim --sheet 20 --out show/
+    """
+    from .data.show import contact_sheet, show_episode
+
+    root = _dataset_dir(args.data)
+    if args.bag is not None:
+        written = show_episode(root, args.bag, args.out)
+        print(f"wrote {written['gif']}" + (f" and {written['audio_png']}" if written["audio_png"] else ""))
+    else:
+        if args.sheet < 1:
+            raise ValueError(f"--sheet must be >= 1 episodes, got {args.sheet}")
+        print(f"wrote {contact_sheet(root, args.sheet, Path(args.out) / 'contact_sheet.png')}")
+    return 0
+
+
+def cmd_stats(args) -> int:
+    """Print what a dataset holds: counts per task x label x failure type, mean episode length, onset
+    distribution and the near-miss share (generated data from its meta files, real FAILURE data from its
+    annotation.txt files).
+
+    example:
+      fino-sim stats data/sim
+    """
+    from .data.stats import dataset_stats, format_stats
+
+    print(format_stats(dataset_stats(_dataset_dir(args.data))))
+    return 0
+
+
+def _dataset_dir(path: str) -> Path:
+    root = Path(path)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such dataset folder")
+    return root
+
+
+# ----------------------------------------------------------------------------- parser
+def _add_verb(sub, name: str, func, help_text: str) -> argparse.ArgumentParser:
+    doc = func.__doc__ or ""
+    description, _, example = doc.partition("example:")
+    p = sub.add_parser(name, help=help_text, formatter_class=_Formatter,
+                       description=" ".join(description.split()),
+                       epilog="example:\n" + textwrap.indent(textwrap.dedent(example).strip("\n"), "  "))
+    p.set_defaults(func=func)
+    return p
+
+
+def _generate_defaults() -> dict:
+    from .data.generate import GenerateConfig
+
+    return {f.name: f.default for f in fields(GenerateConfig)}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+    from .config import ROBOTS, TASKS
+    parser = argparse.ArgumentParser(
+        prog=PROG, formatter_class=_Formatter,
+        description="Simulated manipulation failures (RGB-D + contact audio) in the FAILURE dataset layout.",
+        epilog="example:\n  fino-sim generate --task all --n 2 --robot Panda --out data/sim\n"
+               "run 'fino-sim <verb> --help' for a verb's options")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="verb", required=True)
+    tasks_help = f"one task, a comma list, or 'all' ({', '.join(TASKS)})"
+
+    p = _add_verb(sub, "validate", cmd_validate, "check that clean runs succeed and injections fail (physics only)")
+    p.add_argument("--task", default="all", help=tasks_help)
+    p.add_argument("--seeds", type=int, default=50, help="episodes per (task, mode, severity): seeds 0..SEEDS-1")
+    p.add_argument("--robot", default="Baxter", help=f"robot ({', '.join(ROBOTS)})")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: number of cores)")
+    p.add_argument("--severities", default="1.0,0.5", help="comma list of severities in [0, 1]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    d = _generate_defaults()
+    p = _add_verb(sub, "generate", cmd_generate, "simulate episodes and write a dataset in the FAILURE layout")
+    p.add_argument("--task", default=d["tasks"], help=tasks_help)
+    p.add_argument("--n", type=int, default=d["n"], help="episodes per task (twins come on top)")
+    p.add_argument("--out", default=d["out"], help="dataset folder (created; an existing one is resumed)")
+    p.add_argument("--failure-rate", type=float, default=d["failure_rate"], help="share of episodes with an injected failure")
+    p.add_argument("--modes", default=d["modes"], help="comma list of failure modes to inject (default: every mode of each task)")
+    p.add_argument("--severity", default=d["severity"], help="severity range 'lo:hi' (uniform) or one value")
+    p.add_argument("--seed", type=int, default=d["seed"], help="dataset seed; episode seeds derive from it and the index")
+    p.add_argument("--workers", type=int, default=d["workers"], help="worker processes (default: number of cores)")
+    p.add_argument("--robot", default=d["robot"], help=f"robot ({', '.join(ROBOTS)})")
+    p.add_argument("--size", type=int, default=d["size"], help="224 = FAILURE's 224x224 crop, 640 = full 640x480 frame")
+    p.add_argument("--fps", type=float, default=d["fps"], help="camera frames per second")
+    p.add_argument("--arm-camera", action="store_true", help="also record the arm (wrist) camera into arm_imgs/")
+    p.add_argument("--twins", action="store_true", help="also write each injected episode's same-seed twin without injection")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = _add_verb(sub, "show", cmd_show, "write a GIF + audio plot of one bag, or a contact sheet")
+    p.add_argument("data", help="dataset folder (generated or real FAILURE data)")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--bag", help="one bag, '<action>/<number>', e.g. pour/12")
+    what.add_argument("--sheet", type=int, metavar="N", help="a contact sheet of N episodes")
+    p.add_argument("--out", default="show", help="output folder")
+
+    p = _add_verb(sub, "stats", cmd_stats, "print counts per task x label x failure type, lengths, onsets")
+    p.add_argument("data", help="dataset folder (generated or real FAILURE data)")
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``fino-sim`` console script; returns the exit status."""
+    quiet_robosuite_logs()     # before any verb imports robosuite
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":   # pragma: no cover
+    sys.exit(main())

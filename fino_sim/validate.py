@@ -1,0 +1,268 @@
+"""``fino-sim validate``: do the injections fail, do clean runs succeed, and how fast is it?
+
+Per task: seeds ``0..seeds-1`` without injection and with every mode of the task (``MODES``) at
+every severity, physics only (no rendering, no audio). One row per (task, mode or "none",
+severity): rates are shares of all ``n`` episodes (success + failure + invalid = 1), the
+dominant type is the most frequent *primary* failure type (``failure_types[0]``) among the
+failure episodes, "s/ep" is the wall time of one episode in a worker with the env already built
+(building costs seconds once per process and is reported separately).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections import Counter
+from typing import Iterable, Optional, Sequence, Union
+
+from .config import MODES, ROBOTS, TASKS, check_choice, check_task
+
+#: Acceptance thresholds (issue 2, acceptance 3).
+MIN_CLEAN_SUCCESS = 0.90      # without injection, per task
+MIN_FAILURE_AT_FULL = 0.90    # at severity 1.0, per (task, mode)
+MAX_INVALID = 0.01            # over every episode run
+FULL_SEVERITY = 1.0
+
+
+# ----------------------------------------------------------------------------- argument parsing
+def parse_tasks(value: Union[str, Sequence[str]]) -> list[str]:
+    """``"all"``, one task, a comma list or a sequence -> tasks in canonical (TASKS) order."""
+    names = [v.strip() for v in value.split(",")] if isinstance(value, str) else [str(v).strip() for v in value]
+    names = [v for v in names if v]
+    if names == ["all"]:
+        return list(TASKS)
+    if not names:
+        raise ValueError(f"--task must name at least one task or 'all'; valid tasks: {', '.join(TASKS)}")
+    for t in names:
+        check_task(t)
+    return [t for t in TASKS if t in names]
+
+
+def parse_severities(value: Union[str, float, Sequence[float]]) -> list[float]:
+    """``"1.0,0.5"`` (or a number, or a sequence) -> distinct severities in [0, 1], in the given order."""
+    parts = value.split(",") if isinstance(value, str) else [value] if isinstance(value, (int, float)) else list(value)
+    out = []
+    for p in parts:
+        if isinstance(p, str) and not p.strip():
+            continue
+        try:
+            s = float(p)
+        except (TypeError, ValueError):
+            raise ValueError(f"severities must be numbers in [0, 1] separated by commas (e.g. '1.0,0.5'), got {value!r}") from None
+        if not (0.0 <= s <= 1.0) or math.isnan(s):
+            raise ValueError(f"severity must be in [0, 1], got {p!r} in {value!r}")
+        if s not in out:
+            out.append(s)
+    if not out:
+        raise ValueError(f"severities must list at least one number in [0, 1] (e.g. '1.0,0.5'), got {value!r}")
+    return out
+
+
+def _check_int(name: str, value, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+# ----------------------------------------------------------------------------- jobs (run in workers)
+def quiet_robosuite_logs() -> None:
+    """Keep robosuite's console logger to errors (it warns about macros and optional robots at import).
+
+    robosuite's DefaultLogger calls ``setLevel(INFO)`` when it is imported, so a level set before
+    the import would be overwritten: a filter on the logger is kept.
+    """
+    import logging
+
+    logger = logging.getLogger("robosuite_logs")
+    if not any(isinstance(f, _ErrorsOnly) for f in logger.filters):
+        logger.addFilter(_ErrorsOnly())
+
+
+class _ErrorsOnly:
+    def filter(self, record) -> bool:
+        import logging
+
+        return record.levelno >= logging.ERROR
+
+
+def _worker_init() -> None:
+    quiet_robosuite_logs()
+
+
+def _options(robot: str) -> dict:
+    return {"robot": robot, "render": False, "audio": False}
+
+
+def run_job(job: tuple) -> dict:
+    """One validation episode: ``(task, mode or None, severity or None, seed, robot)`` -> outcome record."""
+    from .failures import FailureSpec
+    from .rollout import make_env, run_episode
+
+    task, mode, severity, seed, robot = job
+    t0 = time.perf_counter()
+    make_env(task, **_options(robot))     # cached per process: only the first job of a task pays
+    t1 = time.perf_counter()
+    failure = None if mode is None else FailureSpec(mode, severity)
+    ep = run_episode(task, seed, failure=failure, **_options(robot))
+    t2 = time.perf_counter()
+    return {"task": task, "mode": mode, "severity": severity, "seed": seed,
+            "label": ep.label, "failure_types": list(ep.failure_types), "onset": ep.onset,
+            "near_miss": bool(ep.near_miss), "invalid": bool(ep.invalid), "invalid_reason": ep.invalid_reason,
+            "build_s": t1 - t0, "wall_s": t2 - t1}
+
+
+def plan_jobs(tasks: Iterable[str], seeds: int, robot: str, severities: Sequence[float]) -> list[tuple]:
+    """Every episode of a validation run, grouped by task (so a worker reuses its envs)."""
+    jobs = []
+    for task in tasks:
+        conditions = [(None, None)] + [(m, s) for m in MODES[task] for s in severities]
+        for mode, sev in conditions:
+            jobs += [(task, mode, sev, seed, robot) for seed in range(seeds)]
+    return jobs
+
+
+def _run_all(jobs: list[tuple], workers: int, progress: bool) -> list[dict]:
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), unit="ep", desc="validate", disable=not progress, dynamic_ncols=True)
+    results: list[dict] = []
+
+    def done(r: dict) -> None:
+        results.append(r)
+        fails = sum(x["label"] == 1 for x in results)
+        bar.set_postfix({"task": r["task"], "failure": fails, "success": sum(x["label"] == 0 for x in results)}, refresh=False)
+        bar.update(1)
+
+    try:
+        if workers == 1 or len(jobs) <= 1:
+            quiet_robosuite_logs()
+            for job in jobs:
+                done(run_job(job))
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")   # not fork: MuJoCo/EGL contexts do not survive a fork
+            with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init) as pool:
+                for r in pool.imap_unordered(run_job, jobs, chunksize=1):
+                    done(r)
+    finally:
+        bar.close()
+    return results
+
+
+# ----------------------------------------------------------------------------- aggregation
+def _dominant(primaries: list[str]) -> tuple[Optional[str], int]:
+    """Most frequent primary type; ties broken alphabetically (deterministic, favours no mode)."""
+    if not primaries:
+        return None, 0
+    counts = Counter(primaries)
+    best = min(counts, key=lambda k: (-counts[k], k))
+    return best, counts[best]
+
+
+def summarize(task: str, mode: Optional[str], severity: Optional[float], results: list[dict]) -> dict:
+    """The table row of one (task, mode, severity) from its episode records."""
+    results = sorted(results, key=lambda r: r["seed"])
+    n = len(results)
+    fails = [r for r in results if r["label"] == 1 and not r["invalid"]]
+    n_success = sum(r["label"] == 0 and not r["invalid"] for r in results)
+    n_invalid = sum(r["invalid"] for r in results)
+    dominant, dominant_n = _dominant([r["failure_types"][0] for r in fails if r["failure_types"]])
+    aimed = None if mode is None else MODES[task][mode]
+    onsets = [float(r["onset"]) for r in fails if r["onset"] is not None]
+    walls = [r["wall_s"] for r in results]
+    return {
+        "task": task, "mode": mode or "none", "severity": severity, "aimed": aimed, "n": n,
+        "n_success": n_success, "n_failure": len(fails), "n_invalid": n_invalid,
+        "n_near_miss": sum(r["near_miss"] for r in results),
+        "success": n_success / n, "failure": len(fails) / n, "invalid": n_invalid / n,
+        "near_miss": None if mode is None else sum(r["near_miss"] for r in results) / n,
+        "dominant": dominant, "dominant_n": dominant_n,
+        "dominant_is_aimed": None if aimed is None else dominant == aimed,
+        "onset_mean_s": sum(onsets) / len(onsets) if onsets else None,
+        "s_per_episode": sum(walls) / n,
+        "build_s": sum(r["build_s"] for r in results),
+        "invalid_reasons": sorted({r["invalid_reason"] for r in results if r["invalid"] and r["invalid_reason"]}),
+    }
+
+
+def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = "Baxter",
+             severities: Union[str, Sequence[float]] = (1.0, 0.5), workers: int = 1, progress: bool = True) -> list[dict]:
+    """Run the validation episodes and return one row per (task, mode or "none", severity).
+
+    ``tasks``: "all", a comma list or a sequence; ``seeds``: episodes per row (seeds 0..seeds-1);
+    ``workers`` > 1 runs a 'spawn' process pool, each process building its own envs.
+    """
+    tasks = parse_tasks(tasks)
+    seeds = _check_int("seeds", seeds)
+    check_choice("robot", robot, ROBOTS)
+    severities = parse_severities(severities)
+    workers = _check_int("workers", workers)
+    results = _run_all(plan_jobs(tasks, seeds, robot, severities), workers, progress)
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((r["task"], r["mode"], r["severity"]), []).append(r)
+    rows = []
+    for task in tasks:
+        for mode, sev in [(None, None)] + [(m, s) for m in MODES[task] for s in severities]:
+            rows.append(summarize(task, mode, sev, groups[(task, mode, sev)]))
+    return rows
+
+
+# ----------------------------------------------------------------------------- report
+def _pct(x: Optional[float]) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def format_table(rows: list[dict]) -> str:
+    """A markdown table of the rows (paste-able into the README)."""
+    head = ["task", "mode", "severity", "n", "success", "failure", "dominant type (of failures)", "aimed type",
+            "dominant = aimed", "mean onset s", "near miss", "invalid", "s/episode"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 4 + ["---:"] * 2 + ["---"] * 3 + ["---:"] * 4) + "|"]
+    for r in rows:
+        dom = "-" if r["dominant"] is None else f"{r['dominant']} ({r['dominant_n']}/{r['n_failure']})"
+        match = "-" if r["dominant_is_aimed"] is None else ("yes" if r["dominant_is_aimed"] else "**no**")
+        cells = [r["task"], r["mode"], "-" if r["severity"] is None else f"{r['severity']:g}", str(r["n"]),
+                 _pct(r["success"]), _pct(r["failure"]), dom, r["aimed"] or "-", match,
+                 "-" if r["onset_mean_s"] is None else f"{r['onset_mean_s']:.2f}",
+                 _pct(r["near_miss"]), _pct(r["invalid"]), f"{r['s_per_episode']:.2f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def check_acceptance(rows: list[dict]) -> list[str]:
+    """The violated acceptance criteria (empty when all hold).
+
+    Without injection success >= 90% per task; at severity 1.0 failure >= 90% per (task, mode)
+    and the dominant failure type is the aimed one; invalid episodes <= 1% over all rows.
+    """
+    bad = []
+    for r in rows:
+        label = f"{r['task']}/{r['mode']}"
+        if r["mode"] == "none" and r["n_success"] < MIN_CLEAN_SUCCESS * r["n"] - 1e-9:
+            bad.append(f"{r['task']}: success without injection {_pct(r['success'])} ({r['n_success']}/{r['n']}) "
+                       f"< {_pct(MIN_CLEAN_SUCCESS)}")
+        if r["mode"] != "none" and r["severity"] == FULL_SEVERITY:
+            if r["n_failure"] < MIN_FAILURE_AT_FULL * r["n"] - 1e-9:
+                bad.append(f"{label} at severity 1.0: failure {_pct(r['failure'])} ({r['n_failure']}/{r['n']}) "
+                           f"< {_pct(MIN_FAILURE_AT_FULL)}")
+            if not r["dominant_is_aimed"]:
+                bad.append(f"{label} at severity 1.0: dominant failure type {r['dominant']!r} is not the aimed {r['aimed']!r}")
+    total = sum(r["n"] for r in rows)
+    invalid = sum(r["n_invalid"] for r in rows)
+    if total and invalid > MAX_INVALID * total + 1e-9:
+        bad.append(f"invalid episodes {invalid}/{total} = {100 * invalid / total:.1f}% > {100 * MAX_INVALID:.0f}%")
+    return bad
+
+
+def unchecked_criteria(rows: list[dict]) -> list[str]:
+    """Acceptance criteria the rows cannot decide (e.g. no severity-1.0 rows were run)."""
+    notes = []
+    for task in dict.fromkeys(r["task"] for r in rows):
+        if not any(r["task"] == task and r["mode"] != "none" and r["severity"] == FULL_SEVERITY for r in rows):
+            notes.append(f"{task}: no severity-1.0 rows, so the failure-rate and dominant-type criteria were not checked")
+    return notes
+
+
+def default_workers() -> int:
+    return os.cpu_count() or 1

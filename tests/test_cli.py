@@ -1,0 +1,256 @@
+"""The ``fino-sim`` command: argument errors, generate/show/stats on a fake-producer dataset, and one real validate run."""
+from __future__ import annotations
+
+import fcntl
+import logging
+import re
+import subprocess
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from fake_producer import fake_episode
+from fino_sim import cli
+from fino_sim.config import MODES
+from fino_sim.data import generate as gen
+from fino_sim.data import layout, writer
+from fino_sim.validate import check_acceptance, format_table, quiet_robosuite_logs, summarize
+
+GEN_ARGS = ["--task", "pour,put_on", "--n", "4", "--size", "32", "--seed", "3", "--workers", "1", "--no-progress"]
+
+
+def run(argv, capsys) -> tuple[int, str, str]:
+    """main(argv) -> (exit status, stdout, stderr); argparse's own errors exit through SystemExit."""
+    try:
+        code = cli.main(argv)
+    except SystemExit as e:
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def episode(task, seed, **kwargs):
+    """The fake producer's episode with its audio events in the simulator's schema (fino_sim.sensors.audio)."""
+    ep = fake_episode(task, seed, **kwargs)
+    ep.audio_events = [{"time": e["t"], "kind": e["kind"], "body1": "cube", "body2": "table", "impulse": 0.02}
+                       for e in ep.audio_events]
+    return ep
+
+
+@pytest.fixture
+def fake_generate(monkeypatch):
+    """Route the CLI's generate through the fake producer (no simulator)."""
+    real = gen.generate
+    monkeypatch.setattr(gen, "generate", lambda config, progress=True: real(config, episode_fn=episode, progress=False))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("cli") / "data"
+    gen.generate(gen.GenerateConfig(tasks="pour,put_on", n=4, size=32, seed=3, workers=1, out=str(root)),
+                 episode_fn=episode, progress=False)
+    return root
+
+
+# ----------------------------------------------------------------------------- parsing and errors
+def test_console_script_points_at_main():
+    (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "fino-sim"]
+    assert ep.value == "fino_sim.cli:main"
+    assert ep.load() is cli.main
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["validate", "--task", "bogus"], "valid tasks: push, place, pour, put_in, put_on"),
+    (["validate", "--task", "push,nope"], "unknown task 'nope'"),
+    (["validate", "--robot", "UR5"], "valid robots: Baxter, Panda"),
+    (["validate", "--seeds", "0"], "seeds must be an integer >= 1"),
+    (["validate", "--severities", "1.0,1.5"], "severity must be in [0, 1]"),
+    (["validate", "--severities", "high"], "severities must be numbers"),
+    (["validate", "--workers", "0"], "workers must be an integer >= 1"),
+    (["generate", "--task", "pour", "--modes", "topple"], "valid modes for pour: spill, drop, collision"),
+    (["generate", "--task", "all", "--modes", "melt"], "failure mode 'melt' is supported by none"),
+    (["generate", "--task", "bogus"], "valid tasks: push, place, pour, put_in, put_on"),
+    (["generate", "--robot", "UR5"], "valid robots: Baxter, Panda"),
+    (["generate", "--severity", "0.9:0.2"], "0 <= lo <= hi <= 1"),
+    (["generate", "--failure-rate", "1.5"], "failure_rate must be in [0, 1]"),
+    (["generate", "--n", "0"], "positive integer"),
+    (["generate", "--size", "1000"], "size must be 224"),
+    (["show", "/nonexistent/fino", "--sheet", "3"], "no such dataset folder"),
+    (["stats", "/nonexistent/fino"], "no such dataset folder"),
+])
+def test_bad_input_exits_2_with_the_valid_choices(argv, expected, capsys, tmp_path):
+    if argv[0] == "generate":
+        argv = argv + ["--out", str(tmp_path / "out")]
+    code, out, err = run(argv, capsys)
+    assert code == 2
+    assert err.startswith("fino-sim: error: ") and expected in err, err
+    assert "Traceback" not in err and out == ""
+    assert not (tmp_path / "out").exists()      # rejected before anything is written
+
+
+@pytest.mark.parametrize("argv", [[], ["train"], ["show", "somewhere"], ["validate", "--seeds", "many"],
+                                  ["show", "d", "--bag", "pour/1", "--sheet", "2"]])
+def test_usage_errors_exit_2(argv, capsys):
+    code, _, err = run(argv, capsys)
+    assert code == 2 and "usage: fino-sim" in err
+
+
+@pytest.mark.parametrize("verb", ["validate", "generate", "show", "stats"])
+def test_every_verb_has_help_with_an_example(verb, capsys):
+    code, out, _ = run([verb, "--help"], capsys)
+    assert code == 0
+    assert re.search(rf"example:\n  fino-sim {verb} ", out), out
+
+
+def test_show_and_stats_reject_a_folder_without_episodes(tmp_path, capsys):
+    code, _, err = run(["stats", str(tmp_path)], capsys)
+    assert code == 2 and "no episodes found" in err
+    code, _, err = run(["show", str(tmp_path), "--sheet", "4"], capsys)
+    assert code == 2 and "no complete episodes" in err
+    code, _, err = run(["show", str(tmp_path), "--bag", "pour/1", "--out", str(tmp_path / "s")], capsys)
+    assert code == 2 and "no frames in" in err
+    code, _, err = run(["show", str(tmp_path), "--bag", "stir/1"], capsys)
+    assert code == 2 and "action in push, place, pour, put_in, put_on" in err
+
+
+# ----------------------------------------------------------------------------- generate (fake producer)
+def test_generate_prints_the_summary_and_resumes(fake_generate, tmp_path, capsys):
+    out_dir = tmp_path / "ds"
+    code, out, err = run(["generate", *GEN_ARGS, "--out", str(out_dir)], capsys)
+    assert code == 0, err
+    assert re.fullmatch(rf"8/8 episodes complete \(8 new, 0 kept, \d+ invalid retried\): .* -> {re.escape(str(out_dir))}\n", out), out
+    for task in ("pour", "put_on"):
+        assert len(list((out_dir / layout.META_DIR / task).glob("*.json"))) == 4
+    code, out, _ = run(["generate", *GEN_ARGS, "--out", str(out_dir)], capsys)
+    assert code == 0 and out.startswith("8/8 episodes complete (0 new, 8 kept")
+
+
+def test_generate_into_a_different_config_is_refused(fake_generate, tmp_path, capsys):
+    out_dir = tmp_path / "ds"
+    assert run(["generate", *GEN_ARGS, "--out", str(out_dir)], capsys)[0] == 0
+    code, _, err = run(["generate", *GEN_ARGS, "--seed", "4", "--out", str(out_dir)], capsys)
+    assert code == 2 and "different config" in err and "seed (existing 3, requested 4)" in err
+
+
+def test_generate_interrupted_says_how_to_resume(monkeypatch, tmp_path, capsys):
+    def interrupted(config, progress=True):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(gen, "generate", interrupted)
+    code, _, err = run(["generate", "--out", str(tmp_path / "ds")], capsys)
+    assert code == 130
+    assert "interrupted; re-run the same command to resume" in err
+
+
+def test_generate_into_a_locked_folder_is_a_clear_error(fake_generate, tmp_path, capsys):
+    out_dir = tmp_path / "ds"
+    out_dir.mkdir()
+    with open(out_dir / gen.LOCK_FILE, "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        code, _, err = run(["generate", *GEN_ARGS, "--out", str(out_dir)], capsys)
+    assert code == 1 and err.startswith("fino-sim: error: another fino-sim generate is writing")
+
+
+# ----------------------------------------------------------------------------- show and stats
+def test_stats_counts_every_episode(dataset, capsys):
+    code, out, err = run(["stats", str(dataset)], capsys)
+    assert code == 0, err
+    first = out.splitlines()[0]
+    n, succ, fail = map(int, re.search(r": (\d+) episodes, (\d+) success / (\d+) failure", first).groups())
+    assert n == 8 and succ + fail == 8
+    rows = {line.split()[0]: line.split() for line in out.splitlines() if line.startswith(("pour ", "put_on ", "all "))}
+    assert rows["pour"][1] == "4" and rows["put_on"][1] == "4" and rows["all"][1] == "8"
+
+
+def test_show_bag_writes_gif_and_audio_plot(dataset, tmp_path, capsys):
+    failed = min(b for (t, b), m in writer.load_metas(dataset).items() if t == "pour" and m["label"] == 1)
+    code, out, err = run(["show", str(dataset), "--bag", f"pour/{failed}", "--out", str(tmp_path / "show")], capsys)
+    assert code == 0, err
+    gif, png = tmp_path / "show" / f"pour_{failed}.gif", tmp_path / "show" / f"pour_{failed}_audio.png"
+    assert out.strip() == f"wrote {gif} and {png}"
+    with Image.open(gif) as im:
+        assert im.n_frames == 10          # the fake episode: 1 s at 10 fps
+    with Image.open(png) as im:
+        assert im.width > 100 and im.height > 100
+
+
+def test_show_sheet_writes_a_contact_sheet(dataset, tmp_path, capsys):
+    code, out, err = run(["show", str(dataset), "--sheet", "5", "--out", str(tmp_path / "show")], capsys)
+    assert code == 0, err
+    sheet = tmp_path / "show" / "contact_sheet.png"
+    assert out.strip() == f"wrote {sheet}"
+    with Image.open(sheet) as im:
+        assert im.width > 96 * 3 and im.height > 96 * 2    # 5 cells of 3 thumbnails each
+    code, _, err = run(["show", str(dataset), "--sheet", "0"], capsys)
+    assert code == 2 and "--sheet must be >= 1" in err
+
+
+# ----------------------------------------------------------------------------- validate table and acceptance
+def _results(n, labels, types=None, invalid=(), near=(), onset=2.0):
+    types = types or {}
+    return [{"seed": s, "label": None if s in invalid else labels[s], "failure_types": types.get(s, ["drop"] if labels[s] else []),
+             "onset": onset if labels[s] == 1 else None, "near_miss": s in near, "invalid": s in invalid,
+             "invalid_reason": "nan state" if s in invalid else None, "build_s": 0.0, "wall_s": 1.0} for s in range(n)]
+
+
+def test_summarize_counts_primary_types_and_rates():
+    types = {0: ["mislocalization", "drop"], 1: ["drop", "mislocalization"], 2: ["drop"], 3: ["collision"]}
+    row = summarize("place", "drop", 1.0, _results(5, [1, 1, 1, 1, 0], types, near=(4,)))
+    assert (row["n"], row["n_failure"], row["n_success"]) == (5, 4, 1)
+    assert (row["dominant"], row["dominant_n"], row["dominant_is_aimed"]) == ("drop", 2, True)
+    assert row["near_miss"] == pytest.approx(0.2) and row["onset_mean_s"] == pytest.approx(2.0)
+    tie = summarize("place", "collision", 1.0, _results(2, [1, 1], {0: ["drop"], 1: ["collision"]}))
+    assert tie["dominant"] == "collision" and tie["dominant_is_aimed"]      # ties: alphabetical, never by aim
+    table = format_table([row, tie])
+    assert table.splitlines()[0].startswith("| task | mode | severity | n | success | failure |")
+    assert "| place | drop | 1 | 5 | 20% | 80% | drop (2/4) | drop | yes | 2.00 | 20% | 0% | 1.00 |" in table
+
+
+def test_check_acceptance_names_each_violation():
+    ok_none = summarize("push", None, None, _results(10, [0] * 10))
+    ok_full = summarize("push", "topple", 1.0, _results(10, [1] * 10, {s: ["topple"] for s in range(10)}))
+    half = summarize("push", "topple", 0.5, _results(10, [0] * 10))       # severity 0.5 has no threshold
+    assert check_acceptance([ok_none, ok_full, half]) == []
+    bad_none = summarize("push", None, None, _results(10, [0] * 8 + [1] * 2))
+    bad_rate = summarize("push", "collision", 1.0, _results(10, [1] * 8 + [0] * 2, {s: ["collision"] for s in range(8)}))
+    bad_type = summarize("push", "mislocalize", 1.0, _results(10, [1] * 10, {s: ["topple"] for s in range(10)}))
+    invalid = summarize("pour", None, None, _results(10, [0] * 10, invalid=(0, 1)))
+    found = check_acceptance([bad_none, bad_rate, bad_type, invalid])
+    assert found[0] == "push: success without injection 80% (8/10) < 90%"
+    assert found[1] == "push/collision at severity 1.0: failure 80% (8/10) < 90%"
+    assert found[2] == "push/mislocalize at severity 1.0: dominant failure type 'topple' is not the aimed 'mislocalization'"
+    assert found[3] == "pour: success without injection 80% (8/10) < 90%"
+    assert found[4] == "invalid episodes 2/40 = 5.0% > 1%"
+    assert len(found) == 5
+
+
+def test_quiet_robosuite_logs_keeps_errors_only():
+    quiet_robosuite_logs()
+    quiet_robosuite_logs()                       # idempotent: one filter
+    logger = logging.getLogger("robosuite_logs")
+    assert sum(type(f).__name__ == "_ErrorsOnly" for f in logger.filters) == 1
+    record = lambda level: logger.makeRecord(logger.name, level, __file__, 1, "m", None, None)   # noqa: E731
+    assert not logger.filter(record(logging.WARNING)) and not logger.filter(record(logging.INFO))
+    assert logger.filter(record(logging.ERROR))
+
+
+# ----------------------------------------------------------------------------- one real validate run
+@pytest.mark.sim
+def test_validate_end_to_end_place_panda():
+    """A real physics run through the console entry point, with the spawn pool: rows for none + each place mode."""
+    cmd = [sys.executable, "-c", "import sys; from fino_sim.cli import main; sys.exit(main())",
+           "validate", "--task", "place", "--seeds", "1", "--robot", "Panda", "--severities", "1.0", "--workers", "2"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=Path(__file__).parent)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "robosuite WARNING" not in proc.stderr and "robosuite INFO" not in proc.stderr
+    rows = [line.strip("|").split("|") for line in proc.stdout.splitlines() if line.startswith("| place ")]
+    assert [(r[1].strip(), r[2].strip()) for r in rows] == [("none", "-")] + [(m, "1") for m in MODES["place"]]
+    for r in rows:
+        cells = [c.strip() for c in r]
+        assert cells[3] == "1"
+        success, failure, invalid = (int(cells[i].rstrip("%")) for i in (4, 5, 11))
+        assert success + failure + invalid == 100
+        assert float(cells[12]) > 0
+    assert "acceptance:" in proc.stdout
