@@ -57,9 +57,9 @@ class PourEnv(FinoTaskEnv):
 
     def _initialize(self, rng):
         m = self.scene.sim.model._model
-        c = WORKSPACE + rng.uniform(-0.015, 0.015, 2)
-        src_xy = c + [0.0, 0.07] + rng.uniform(-0.01, 0.01, 2)
-        dst_xy = c + [0.0, -0.08] + rng.uniform(-0.01, 0.01, 2)
+        c = WORKSPACE + [0.0, -0.07] + rng.uniform(-0.015, 0.015, 2)  # Baxter's right arm reaches little beyond y = -0.13
+        src_xy = c + [0.0, 0.02] + rng.uniform(-0.01, 0.01, 2)
+        dst_xy = c + [0.0, -0.13] + rng.uniform(-0.01, 0.01, 2)
         self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005])
         self.scene.set_pose("dst", np.r_[dst_xy, TABLE_TOP_Z + DST_H / 2 + 0.0005])
         for name, base in (("src", (0.8, 0.1, 0.1)), ("dst", (0.75, 0.08, 0.1))):

@@ -23,6 +23,9 @@ from fino_sim.sensors.camera import ray_zdepth
 ENV_IDS = sorted(k for k, spec in gym.registry.items() if spec.namespace == "fino_sim")
 TASK_OF = {env_id: task for task, env_id in TASKS.items()}
 SIZE = 32
+#: Envs under test: Panda, 32x32, camera at 2.5 Hz (a render costs ~35 ms even at 32x32 on
+#: 2 CPU cores; every frame is still compared bit for bit), no audio (tests/test_audio.py).
+ENV_OPTS = dict(robot="Panda", size=SIZE, fps=2.5, audio=False)
 #: Control steps per determinism rollout; None = to the end. Pour is capped: its bead physics
 #: costs ~70 ms a step on 2 cores (361 steps an episode), and 120 steps reach the tilt.
 DET_STEPS = {"push": None, "place": None, "pour": 120, "put_in": None, "put_on": None}
@@ -30,12 +33,12 @@ DET_STEPS = {"push": None, "place": None, "pour": 120, "put_in": None, "put_on":
 
 @pytest.fixture(scope="module")
 def envs():
-    """env id -> unwrapped env (robot Panda, size 32), built on first use, closed at the end."""
+    """env id -> unwrapped env (ENV_OPTS), built on first use, closed at the end."""
     cache = {}
 
     def get(env_id):
         if env_id not in cache:
-            cache[env_id] = gym.make(env_id, robot="Panda", size=SIZE).unwrapped
+            cache[env_id] = gym.make(env_id, **ENV_OPTS).unwrapped
         return cache[env_id]
 
     yield get
@@ -80,8 +83,10 @@ def test_check_env(envs, env_id):
     env = envs(env_id)
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)  # gymnasium's checker reports through warnings
-        # Advice only: the action is an absolute end-effector pose [x, y, z, rotvec, gripper].
-        warnings.filterwarnings("ignore", message=".*symmetric and normalized space", category=UserWarning)
+        # Advice only, not the contract: the action is an absolute end-effector pose
+        # [x, y, z, rotvec, gripper], and proprio (joint positions) is unbounded.
+        for advice in (".*symmetric and normalized space", ".*space (minimum|maximum) value is -?infinity"):
+            warnings.filterwarnings("ignore", message=advice, category=UserWarning)
         # The close check would build a default (Baxter, 224) env per id; closing twice is
         # checked on these envs at module teardown instead.
         check_env(env, skip_render_check=True, skip_close_check=True)

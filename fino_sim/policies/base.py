@@ -111,9 +111,11 @@ class Expert:
             a = min(1.0, (t - self._t_start) / self._move)
             a = a * a * (3 - 2 * a)  # smoothstep: no velocity jumps at waypoints
             pos, rot, grip = p0 + (w.pos - p0) * a, self._slerp(a), w.grip
-            if eef_pos is not None and t - self._t_start >= self._move:
-                # integral action on the residual: the OSC controllers leave a few mm of steady-state error
-                self._bias = np.clip(self._bias + self.ki * (w.pos - np.asarray(eef_pos)), -0.03, 0.03)
+            err = None if eef_pos is None else w.pos - np.asarray(eef_pos)
+            if err is not None and t - self._t_start >= self._move and np.linalg.norm(err) < 0.015:
+                # integral action on a small residual (the OSC leaves a few mm of steady-state error);
+                # a large one means contact is blocking the arm, and winding up would push harder
+                self._bias = np.clip(self._bias + self.ki * err, -0.012, 0.012)
             pos = pos + self._bias
         else:
             w = self.waypoints[-1]
