@@ -24,6 +24,9 @@ from .scene import TABLE_TOP_Z, FinoScene
 #: Where the working arm works (world x, y): in front of Baxter's right arm, reachable by Panda too.
 WORKSPACE = np.array([0.02, -0.15])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
+#: Gripper yaw (about world z) each robot tracks best with its fingers down: Baxter's right arm
+#: holds a yaw of 0 with 3-6 cm of error but +90 deg within a few mm (measured).
+ROBOT_YAW = {"Baxter": 0.0, "Panda": 0.0}
 #: Ready pose of the gripper between episodes.
 HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1], TABLE_TOP_Z + 0.2])
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
@@ -57,6 +60,7 @@ class FinoTaskEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.robot = robot
+        self.yaw0 = ROBOT_YAW[robot]
         self.sensors = SensorConfig(size=size, fps=fps, depth_noise=depth_noise, arm_camera=arm_camera, render=render)
         self.use_audio = audio
         self.render_mode = render_mode
@@ -107,7 +111,7 @@ class FinoTaskEnv(gym.Env):
         self._act_left = slice(*split["left"]) if "left" in split else None
         self._act_left_grip = slice(*split["left_gripper"]) if "left_gripper" in split else None
 
-    def _home_robot(self, seconds: float = 5.0) -> None:
+    def _home_robot(self, seconds: float = 3.0) -> None:
         """Drive the arm once to a ready pose (gripper down above the workspace) and make that
         the reset configuration, so every episode starts from rest in the same pose."""
         from scipy.spatial.transform import Rotation, Slerp
@@ -116,7 +120,7 @@ class FinoTaskEnv(gym.Env):
         d = self.scene.sim.data
         p0 = self.eef_pos()
         r0 = Rotation.from_matrix(d.site_xmat[self.eef_site].reshape(3, 3))
-        slerp = Slerp([0, 1], Rotation.concatenate([r0, down()]))
+        slerp = Slerp([0, 1], Rotation.concatenate([r0, down(self.yaw0)]))
         self._left_park = self._left_park_pose() if self._act_left is not None else None
         n = int(seconds / self.dt)
         for k in range(n):

@@ -16,6 +16,8 @@ SRC_R, SRC_H = 0.03, 0.08
 DST_R, DST_H = 0.045, 0.06
 TAB = np.array([0.0, SRC_R + 0.006, SRC_H / 2 + 0.01])    # grip point (tab centre) in the cup frame
 LIP = np.array([0.0, -SRC_R, SRC_H / 2])                  # the rim point the beads leave over
+#: Centre of the pour layout relative to the workspace, per robot (where each arm reaches well).
+POUR_CENTRE = {"Panda": np.array([0.0, -0.04]), "Baxter": np.array([0.0, -0.11])}
 PARK = np.array([1.5, 1.5, 0.0])                            # unused beads rest on the floor here
 
 
@@ -57,10 +59,13 @@ class PourEnv(FinoTaskEnv):
 
     def _initialize(self, rng):
         m = self.scene.sim.model._model
-        c = WORKSPACE + [0.0, -0.07] + rng.uniform(-0.015, 0.015, 2)  # Baxter's right arm reaches little beyond y = -0.13
-        src_xy = c + [0.0, 0.02] + rng.uniform(-0.01, 0.01, 2)
-        dst_xy = c + [0.0, -0.13] + rng.uniform(-0.01, 0.01, 2)
-        self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005])
+        # The layout is turned by the robot's gripper yaw, so that the fingers always close across the
+        # tab and the tilt axis is perpendicular to them (Panda pours along -y, Baxter away from itself).
+        turn = Rotation.from_rotvec([0.0, 0.0, self.yaw0])
+        c = WORKSPACE + POUR_CENTRE[self.robot] + rng.uniform(-0.01, 0.01, 2)
+        src_xy = c + turn.apply([0.0, 0.02, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
+        dst_xy = c + turn.apply([0.0, -0.13, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
+        self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005], turn.as_quat(scalar_first=True))
         self.scene.set_pose("dst", np.r_[dst_xy, TABLE_TOP_Z + DST_H / 2 + 0.0005])
         for name, base in (("src", (0.8, 0.1, 0.1)), ("dst", (0.75, 0.08, 0.1))):
             b = self.scene.body_ids[name]
@@ -87,19 +92,21 @@ class PourEnv(FinoTaskEnv):
         self.bead_ids = np.array([self.scene.body_ids[f"bead{i}"] for i in range(n)])
         self.bead_radius = radius
         self.layout = {
-            "tab": np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2] + TAB,
+            "tab": np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2] + turn.apply(TAB),
+            "turn": turn,
             "target": np.r_[dst_xy, TABLE_TOP_Z],
             "target_rim": TABLE_TOP_Z + DST_H,
             "grip_to_bottom": TAB[2] + SRC_H / 2,
-            "away": np.array([1.0, 0.0]),
+            "away": turn.apply([1.0, 0.0, 0.0])[:2],
         }
         return {"beads": n, "bead_radius_m": round(float(radius), 5), "bead_mass_kg": round(float(bead_mass), 5),
                 "src_xy": [round(float(v), 4) for v in src_xy], "dst_xy": [round(float(v), 4) for v in dst_xy]}
 
     def _expert(self, rng):
         self.layout["home"] = self.eef_pos()
+        self.layout["yaw0"] = self.yaw0
         self.params = expert.sample_params(rng)
-        self.layout["lip_vec"] = LIP - TAB
+        self.layout["lip_vec"] = self.layout["turn"].apply(LIP - TAB)
         self._drop = DropMonitor(self.scene.body_ids["src"])
         self._dst = DisplacementMonitor("dst", self.scene.body_pos("dst"))
         self._first_on_table = None

@@ -72,6 +72,7 @@ class PushEnv(FinoTaskEnv):
 
     def _expert(self, rng):
         self.layout["home"] = self.eef_pos()
+        self.layout["yaw0"] = self.yaw0
         self.params = expert.sample_params(rng)
         self._block = DisplacementMonitor("block", self.scene.body_pos("block"))
         self._settle = SettleTracker()

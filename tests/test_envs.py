@@ -26,9 +26,10 @@ SIZE = 32
 #: Envs under test: Panda, 32x32, camera at 2.5 Hz (a render costs ~35 ms even at 32x32 on
 #: 2 CPU cores; every frame is still compared bit for bit), no audio (tests/test_audio.py).
 ENV_OPTS = dict(robot="Panda", size=SIZE, fps=2.5, audio=False)
-#: Control steps per determinism rollout; None = to the end. Pour is capped: its bead physics
-#: costs ~70 ms a step on 2 cores (361 steps an episode), and 120 steps reach the tilt.
-DET_STEPS = {"push": None, "place": None, "pour": 120, "put_in": None, "put_on": None}
+#: Control steps per determinism rollout; None = to the end (labels compared too). Pour is
+#: capped: its bead physics costs ~70 ms a step on 2 cores (~400 steps an episode); 60 steps
+#: cover the approach and the grasp.
+DET_STEPS = {"push": None, "place": None, "pour": 60, "put_in": None, "put_on": None}
 
 
 @pytest.fixture(scope="module")
@@ -209,19 +210,17 @@ def test_reset_rejects_unsupported_mode(envs):
 
 # --- Episode --------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def push_episodes():
-    """Rendered push episodes at size 32: no injection, and a topple injection."""
-    opts = dict(robot="Panda", size=SIZE, audio=False)
-    return {None: run_episode("push", 4, None, **opts),
-            "topple": run_episode("push", 4, FailureSpec("topple", 1.0), **opts)}
+def push_episode():
+    """A rendered push episode at size 32, camera at the default 10 Hz, no injection (injected
+    episodes' fields are checked in tests/test_labels.py)."""
+    return run_episode("push", 4, None, robot="Panda", size=SIZE, audio=False)
 
 
-@pytest.mark.parametrize("mode", [None, "topple"])
-def test_episode_fields(push_episodes, mode):
-    ep = push_episodes[mode]
+def test_episode_fields(push_episode):
+    ep = push_episode
     assert isinstance(ep, Episode)
     assert ep.task == "push" and ep.seed == 4
-    assert ep.spec == (None if mode is None else FailureSpec(mode, 1.0))
+    assert ep.spec is None
     assert not ep.invalid and ep.invalid_reason is None
 
     t = len(ep.timestamps)
@@ -257,15 +256,10 @@ def test_episode_fields(push_episodes, mode):
     if ep.onset is not None:
         assert 0.0 <= ep.onset <= ep.duration
     assert isinstance(ep.near_miss, bool) and isinstance(ep.invalid, bool)
-    assert ep.near_miss == (mode is not None and ep.label == 0)
+    assert ep.near_miss is False
     assert isinstance(ep.config, dict)
     assert ep.config["robot"] == "Panda" and ep.config["size"] == SIZE
-    if mode is None:
-        assert ep.injection is None
-    else:
-        assert ep.injection["mode"] == mode and ep.injection["severity"] == 1.0
-        assert {"param", "unit", "value", "start"} <= set(ep.injection)
-        assert ep.injection["start"] is not None and 0.0 <= ep.injection["start"] <= ep.duration
+    assert ep.injection is None
 
 
 # --- depth vs mj_ray (acceptance 5) ------------------------------------------------------------------

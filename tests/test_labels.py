@@ -32,7 +32,9 @@ def test_injected_failure_is_labelled(task, mode, seed):
     ep = run_episode(task, seed, spec, **OPTS)
     info = describe(ep)
     assert not ep.invalid, info
-    assert ep.spec == spec and ep.injection["mode"] == mode, info
+    assert ep.spec == spec and ep.injection["mode"] == mode and ep.injection["severity"] == 1.0, info
+    assert {"param", "unit", "value", "start"} <= set(ep.injection), info
+    assert ep.injection["value"] == spec.magnitude(task)["value"], info
     assert ep.label == 1, f"injection gave no failure: {info}"
     assert not ep.near_miss, info
     assert ep.failure_types[0] == MODES[task][mode], f"first failure type is not {MODES[task][mode]!r}: {info}"

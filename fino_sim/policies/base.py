@@ -54,7 +54,7 @@ class Expert:
 
     settle_time = 1.0  # seconds of stillness after the plan, so outcomes are physically settled
     tol = 0.006
-    max_wait = 0.5
+    max_wait = 1.0
     ki = 0.15
 
     def __init__(self, waypoints: list[Waypoint], start_pos, start_rot: Rotation, dt: float):
@@ -111,11 +111,9 @@ class Expert:
             a = min(1.0, (t - self._t_start) / self._move)
             a = a * a * (3 - 2 * a)  # smoothstep: no velocity jumps at waypoints
             pos, rot, grip = p0 + (w.pos - p0) * a, self._slerp(a), w.grip
-            err = None if eef_pos is None else w.pos - np.asarray(eef_pos)
-            if err is not None and t - self._t_start >= self._move and np.linalg.norm(err) < 0.015:
-                # integral action on a small residual (the OSC leaves a few mm of steady-state error);
-                # a large one means contact is blocking the arm, and winding up would push harder
-                self._bias = np.clip(self._bias + self.ki * err, -0.012, 0.012)
+            if eef_pos is not None and t - self._t_start >= self._move:
+                # integral action on the residual: robosuite's OSC leaves Baxter 2-5 cm short of its targets
+                self._bias = np.clip(self._bias + self.ki * (w.pos - np.asarray(eef_pos)), -0.03, 0.03)
             pos = pos + self._bias
         else:
             w = self.waypoints[-1]

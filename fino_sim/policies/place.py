@@ -7,14 +7,16 @@ from .base import Waypoint, down
 
 
 def carry_plan(pick: np.ndarray, place: np.ndarray, half: float, yaw: float, p: dict, injection: dict | None,
-               carry_z: float, home: np.ndarray, release_z: float | None = None, place_yaw: float | None = None) -> list[Waypoint]:
+               carry_z: float, home: np.ndarray, release_z: float | None = None, place_yaw: float | None = None,
+               yaw0: float = 0.0) -> list[Waypoint]:
     """Shared pick -> carry -> release -> retreat stages for cube tasks (place, put_in, put_on).
 
     ``pick``/``place`` are cube-centre positions; ``carry_z`` the height of the cube centre in transit;
-    ``release_z`` the cube-centre height at release (default: resting on the place point).
+    ``release_z`` the cube-centre height at release (default: resting on the place point); ``yaw0``
+    the robot's preferred gripper yaw (cubes are symmetric under quarter turns).
     """
-    r = down(yaw)
-    r_place = down(place_yaw if place_yaw is not None else yaw)
+    r = down(yaw + yaw0)
+    r_place = down((place_yaw if place_yaw is not None else yaw) + yaw0)
     mode = injection["mode"] if injection else None
     above = p["above"]
     wps = [
@@ -40,7 +42,7 @@ def carry_plan(pick: np.ndarray, place: np.ndarray, half: float, yaw: float, p: 
         Waypoint("lower", "manipulate", np.r_[place[:2], rz], r_place, grip, p["slow"], hold=0.1),
         Waypoint("release", "manipulate", np.r_[place[:2], rz], r_place, -1.0, p["slow"], hold=p["release_time"]),
         Waypoint("withdraw", "retreat", np.r_[place[:2], rz + above + half], r_place, -1.0, p["slow"]),
-        Waypoint("home", "retreat", home, down(0.0), -1.0, p["speed"]),
+        Waypoint("home", "retreat", home, down(yaw0), -1.0, p["speed"]),
     ]
     return wps
 
@@ -65,4 +67,5 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
         carry_z = layout["obstacle_top"] + half + injection["value"] / 100.0
     if injection and injection["mode"] == "mislocalize":
         place = place + np.r_[layout["away"] * injection["value"] / 100.0, 0.0]
-    return carry_plan(pick, place, half, layout["yaw"], p, injection, carry_z, layout["home"], place_yaw=layout["yaw"])
+    return carry_plan(pick, place, half, layout["yaw"], p, injection, carry_z, layout["home"], place_yaw=layout["yaw"],
+                      yaw0=layout["yaw0"])

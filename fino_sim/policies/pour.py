@@ -25,13 +25,15 @@ def sample_params(rng: np.random.Generator) -> dict:
 def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
     tab, home, lip_vec = layout["tab"], layout["home"], layout["lip_vec"]
     mode = injection["mode"] if injection else None
-    r = down(0.0)  # fingers close across the tab (along y); the tilt about x is perpendicular to them
+    turn, yaw0 = layout["turn"], layout["yaw0"]
+    axis = turn.apply([1.0, 0.0, 0.0])   # tilt axis, perpendicular to the fingers
+    r = down(yaw0)
     # The pour pivots about the cup's lip, held still above the target cup's mouth.
-    lip = np.r_[layout["target"][:2] + [0.0, 0.02], layout["target_rim"] + 0.075]
+    lip = np.r_[layout["target"][:2] + turn.apply([0.0, 0.02, 0.0])[:2], layout["target_rim"] + 0.075]
     if mode == "spill":
         lip[:2] += layout["away"] * injection["value"] / 100.0
     angles = np.linspace(0.7, p["tilt"], 7)
-    grip_at = [lip - Rotation.from_rotvec([a, 0.0, 0.0]).apply(lip_vec) for a in angles]
+    grip_at = [lip - Rotation.from_rotvec(axis * a).apply(lip_vec) for a in angles]
     carry_z = grip_at[0][2] + 0.03
     if mode == "collision":
         carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection["value"] / 100.0
@@ -51,10 +53,10 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
                         event="inject" if mode in ("spill", "collision") else None))
     dt_tilt = p["tilt_time"] / (len(angles) - 1)
     for k, (a, g) in enumerate(zip(angles, grip_at)):
-        wps.append(Waypoint("tilt", "manipulate", g, down(0.0, tilt=a, tilt_axis=(1.0, 0.0, 0.0)), 1.0, p["slow"],
+        wps.append(Waypoint("tilt", "manipulate", g, down(yaw0, tilt=a, tilt_axis=axis), 1.0, p["slow"],
                             min_time=dt_tilt if k else 0.8, hold=p["pour_hold"] if k == len(angles) - 1 else 0.0))
     for a, g in zip(angles[-2::-2], grip_at[-2::-2]):
-        wps.append(Waypoint("untilt", "manipulate", g, down(0.0, tilt=a, tilt_axis=(1.0, 0.0, 0.0)), 1.0, p["slow"], min_time=0.25))
+        wps.append(Waypoint("untilt", "manipulate", g, down(yaw0, tilt=a, tilt_axis=axis), 1.0, p["slow"], min_time=0.25))
     wps += [
         Waypoint("raise", "manipulate", above_start, r, 1.0, p["slow"]),
         Waypoint("return", "manipulate", np.r_[tab[:2], carry_z], r, 1.0, p["speed"] * 0.7),

@@ -28,7 +28,7 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
         speed = 0.12
     if mode == "mislocalize":
         goal_x += injection["value"] / 100.0
-    r = down(0.0)
+    r = down(layout["yaw0"])
     behind = np.r_[box[0] - depth - p["standoff"] - 0.01, box[1], table + h]
     contact = np.r_[box[0] - depth - 0.012, box[1], table + h]
     end = np.r_[goal_x - depth - 0.012, box[1], table + h]

@@ -16,4 +16,5 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list:
         carry_z = rim + half + injection["value"] / 100.0
     if injection and injection["mode"] == "mislocalize":
         place = place + np.r_[layout["away"] * injection["value"] / 100.0, 0.0]
-    return carry_plan(pick, place, half, layout["yaw"], p, injection, carry_z, layout["home"], release_z=place[2])
+    return carry_plan(pick, place, half, layout["yaw"], p, injection, carry_z, layout["home"], release_z=place[2],
+                      yaw0=layout["yaw0"])

@@ -16,4 +16,4 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list:
     if injection and injection["mode"] == "collapse":
         place = place + np.r_[layout["away"] * injection["value"] / 100.0, 0.0]
     return carry_plan(pick, place, half, layout["yaw"], p, injection, carry_z, layout["home"],
-                      release_z=place[2] + 0.004, place_yaw=layout["tower_yaw"])
+                      release_z=place[2] + 0.004, place_yaw=layout["tower_yaw"], yaw0=layout["yaw0"])
