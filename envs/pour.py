@@ -37,7 +37,8 @@ class PourEnv(FinoTaskEnv):
 
     **Failures (detected from physics).** ``spill`` — 3 or more beads (≥5%) landed on the
     table; ``drop`` — the cup left the fingers and fell more than 5 cm; ``collision`` — the
-    target cup was pushed more than 2 cm or tipped over 20°.
+    target cup was pushed more than 2 cm or tipped over 20°; ``mislocalization`` — under 60% of
+    the beads reached the target without any of the above (they stayed in the source cup).
     Injectable modes: ``spill`` (pour offset from the target), ``drop``, ``collision``
     (carry height below the target cup's rim).
     """
@@ -45,7 +46,7 @@ class PourEnv(FinoTaskEnv):
     task_name = "pour"
     solver = "CG"
     table_rgba = (0.1, 0.47, 0.47, 1.0)
-    horizon_s = 22.0
+    horizon_s = 30.0
 
     def _bodies(self):
         bodies = [
@@ -112,6 +113,10 @@ class PourEnv(FinoTaskEnv):
         self._first_on_table = None
         return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
+    def _rest_time_pour(self) -> float:
+        untilt = [t for t, stage, _ in self.expert.stage_log if stage == "untilt"]
+        return round(untilt[0] if untilt else self.time, 4)
+
     def _beads_out(self) -> np.ndarray:
         """Mask of beads resting outside both cups at table level (or fallen below it)."""
         p = self.scene.sim.data.body_xpos[self.bead_ids]
@@ -143,7 +148,11 @@ class PourEnv(FinoTaskEnv):
             events.append({"time": self._dst.first_move, "type": "collision", "body": "dst",
                            "displacement_m": round(self._dst.max_disp, 4), "max_tilt_deg": round(self._dst.max_tilt, 1),
                            "touching": self._dst_hit_by})
-        goal = {"no_spill": not spilled, "target_undisturbed": not hit, "poured": in_dst >= 0.6 * self.n_beads}
+        poured = in_dst >= 0.6 * self.n_beads
+        if not poured and not spilled and not self._drop.events:
+            # the beads stayed in the source cup: the material did not end on target
+            events.append({"time": self._rest_time_pour(), "type": "mislocalization", "beads_in_target": in_dst})
+        goal = {"no_spill": not spilled, "target_undisturbed": not hit, "poured": poured}
         self.pour_counts = {"in_target": in_dst, "on_table": out, "beads": self.n_beads}
         return goal, events
 

@@ -1,0 +1,88 @@
+"""Audio acceptance figures (issue 3), run by hand:  python bench/check_audio.py --seeds 20 --robot Panda
+
+Prints: drop-onset alignment, failure-vs-twin loudness per mode, gentle placement vs drop,
+MFCC/clipping checks, and the cost of contact logging and synthesis measured in this run.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import fino_sim
+from fino_sim import FailureSpec, run_episode
+from fino_sim.rollout import make_env
+from fino_sim.sensors import audio_checks as ac
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--robot", default="Panda")
+    ap.add_argument("--modes", default="drop,collapse,spill,topple")
+    a = ap.parse_args()
+    opts = dict(robot=a.robot, render=False)
+    sr = 16000
+    all_eps = []
+
+    errs = []
+    gentle = []
+    for s in range(a.seeds):
+        ep = run_episode("place", s, FailureSpec("drop", 1.0), **opts)
+        twin = run_episode("place", s, None, **opts)
+        all_eps += [ep, twin]
+        t_land = ac.first_landing(ep)
+        e = None if t_land is None else ac.onset_error(ep.audio, sr, t_land)
+        errs.append(e)
+        t_place = ac.placement_contact(twin)
+        if t_land is not None and t_place is not None:
+            gentle.append(ac.window_db(ep.audio, sr, t_land) - ac.window_db(twin.audio, sr, t_place))
+    ok = [e is not None and abs(e) <= 0.020 for e in errs]
+    print(f"drop onset alignment (place, {a.robot}): {sum(ok)}/{len(ok)} within 20 ms; "
+          f"errors ms: {[None if e is None else round(1000 * e, 1) for e in errs]}")
+    if gentle:
+        print(f"drop vs gentle placement of the same cube: median {np.median(gentle):.1f} dB louder, "
+              f"{sum(g >= 10 for g in gentle)}/{len(gentle)} >= 10 dB")
+
+    for mode in a.modes.split(","):
+        task = ac.TWIN_MODES[mode]
+        diffs = []
+        for s in range(a.seeds):
+            ep = run_episode(task, s, FailureSpec(mode, 1.0), **opts)
+            twin = ep if mode == "drop" and task == "place" else run_episode(task, s, None, **opts)
+            all_eps += [ep, twin]
+            if ep.label != 1 or ep.onset is None:
+                diffs.append(None)
+                continue
+            diffs.append(ac.window_db(ep.audio, sr, ep.onset) - ac.window_db(twin.audio, sr, ep.onset))
+        good = [d is not None and d >= 10 for d in diffs]
+        print(f"twins {task}/{mode}: {sum(good)}/{len(good)} seeds >= 10 dB louder in the 300 ms after onset; "
+              f"dB: {[None if d is None else round(d, 1) for d in diffs]}")
+
+    finite = sum(ac.mfcc_ok(e.audio, sr) for e in all_eps)
+    clip = max(ac.clip_fraction(e.audio) for e in all_eps)
+    print(f"MFCC finite: {finite}/{len(all_eps)} episodes; worst clipped share {100 * clip:.3f}%")
+
+    per_step = {}
+    for audio in (False, True):
+        env = make_env("push", robot=a.robot, render=False, audio=audio)
+        env.reset(seed=0)
+        t = time.perf_counter()
+        n = 0
+        while not env.done:
+            env.step(env.expert_action())
+            n += 1
+        per_step[audio] = (time.perf_counter() - t) / n * 1000
+    from fino_sim.sensors.audio import synthesize
+    t = time.perf_counter()
+    synthesize(env._contacts, env._robot_sound, env.time, np.random.default_rng(0))
+    synth_s = time.perf_counter() - t
+    log_ms = per_step[True] - per_step[False] - synth_s * 1000 / n
+    print(f"push episode ({a.robot}, {n} control steps, one run): {per_step[False]:.1f} ms/step without audio, "
+          f"{per_step[True]:.1f} with; contact + robot logging ~{log_ms:.2f} ms per control step; "
+          f"synthesis {synth_s * 1000 / env.time:.1f} ms per episode second ({synth_s:.2f} s for {env.time:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Audio inside real task episodes: alignment with the physics, failure louder than its twin, determinism."""
+import numpy as np
+import pytest
+
+import fino_sim
+from fino_sim import FailureSpec, run_episode
+from fino_sim.sensors import audio_checks as ac
+
+pytestmark = pytest.mark.sim
+OPTS = dict(robot="Panda", render=False)
+
+
+@pytest.fixture(scope="module")
+def drop_pairs():
+    return [(run_episode("place", s, FailureSpec("drop", 1.0), **OPTS), run_episode("place", s, None, **OPTS)) for s in (0, 1)]
+
+
+def test_audio_fields(drop_pairs):
+    ep, _ = drop_pairs[0]
+    assert ep.sample_rate == 16000 and ep.audio.dtype == np.float32
+    assert abs(len(ep.audio) / 16000 - ep.duration) < 0.05
+    assert np.abs(ep.audio).max() <= 1.0
+    kinds = {e["kind"] for e in ep.audio_events}
+    assert {"impact", "robot"} <= kinds
+    assert all({"time", "kind"} <= set(e) for e in ep.audio_events)
+
+
+def test_drop_onset_aligned_with_landing(drop_pairs):
+    for ep, _ in drop_pairs:
+        t_land = ac.first_landing(ep)
+        assert t_land is not None, ep.events
+        err = ac.onset_error(ep.audio, ep.sample_rate, t_land)
+        assert err is not None and abs(err) <= 0.020, (t_land, err)
+
+
+def test_drop_louder_than_twin_and_gentle_placement(drop_pairs):
+    for ep, twin in drop_pairs:
+        sr = ep.sample_rate
+        assert ac.window_db(ep.audio, sr, ep.onset) - ac.window_db(twin.audio, sr, ep.onset) >= 10 or \
+            ac.window_db(ep.audio, sr, ac.first_landing(ep)) - ac.window_db(twin.audio, sr, ac.first_landing(ep)) >= 10
+        t_place = ac.placement_contact(twin)
+        assert t_place is not None
+        assert ac.window_db(ep.audio, sr, ac.first_landing(ep)) - ac.window_db(twin.audio, sr, t_place) >= 10
+
+
+def test_front_end_and_levels(drop_pairs):
+    for pair in drop_pairs:
+        for ep in pair:
+            assert ac.mfcc_ok(ep.audio, ep.sample_rate)
+            assert ac.clip_fraction(ep.audio) <= 0.001
+
+
+def test_same_seed_same_samples(drop_pairs):
+    again = run_episode("place", 0, FailureSpec("drop", 1.0), **OPTS)
+    assert np.array_equal(again.audio, drop_pairs[0][0].audio)
+    assert again.audio_events == drop_pairs[0][0].audio_events
