@@ -80,7 +80,8 @@ class FinoTaskEnv(gym.Env):
         obs = {
             "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
             "depth": spaces.Box(0, 65535, (h, w), np.uint16),
-            "proprio": spaces.Box(-np.inf, np.inf, (len(self._arm_qpos) + len(self._grip_qpos),), np.float32),
+            # joint angles (rad) and finger positions (m): well inside +-10
+            "proprio": spaces.Box(-10.0, 10.0, (len(self._arm_qpos) + len(self._grip_qpos),), np.float32),
         }
         if arm_camera:
             obs["arm_rgb"] = spaces.Box(0, 255, (h, w, 3), np.uint8)
@@ -404,12 +405,12 @@ class FinoTaskEnv(gym.Env):
     def _obs(self) -> dict:
         h, w = self._frame_shape
         obs = {
-            "rgb": self.frames[-1] if self.frames else np.zeros((h, w, 3), np.uint8),
-            "depth": self.depths[-1] if self.depths else np.zeros((h, w), np.uint16),
+            "rgb": self.frames[-1].copy() if self.frames else np.zeros((h, w, 3), np.uint8),
+            "depth": self.depths[-1].copy() if self.depths else np.zeros((h, w), np.uint16),
             "proprio": self._proprio(),
         }
         if self.sensors.arm_camera:
-            obs["arm_rgb"] = self.arm_frames[-1] if self.arm_frames else np.zeros((h, w, 3), np.uint8)
+            obs["arm_rgb"] = self.arm_frames[-1].copy() if self.arm_frames else np.zeros((h, w, 3), np.uint8)
         return obs
 
     def _info(self) -> dict:
@@ -421,11 +422,12 @@ class FinoTaskEnv(gym.Env):
         m, d = self.scene.sim.model._model, self.scene.sim.data._data
         return touching(m, d, np.array([body_id]))
 
-    def _finger_contact(self, body_id: int) -> tuple[bool, bool]:
-        """(held by the fingers, touching anything that is not the gripper)."""
+    def _finger_contact(self, body_id: int, carried=()) -> tuple[bool, bool]:
+        """(held by the fingers, touching anything that is neither the robot nor in ``carried``)."""
         c = self._contacts_of(body_id)
         fingers = np.isin(c, self.finger_bodies)
-        return bool(fingers.any()), bool((~np.isin(c, self.robot_bodies)).any())
+        other = ~np.isin(c, self.robot_bodies) & ~np.isin(c, np.asarray(carried, int))
+        return bool(fingers.any()), bool(other.any())
 
     def _set_box(self, name: str, half, mass: float, rgba, friction: float) -> None:
         """Per-episode size, mass, colour and friction of a one-box body (no recompiling)."""
@@ -447,8 +449,8 @@ class FinoTaskEnv(gym.Env):
         release = [t for t, stage, _ in self.expert.stage_log if stage == "release"]
         return round(max(settle.last_motion, release[0] if release else 0.0), 4)
 
-    def _drop_update(self, monitor: DropMonitor, name: str, t: float) -> None:
-        held, other = self._finger_contact(monitor.body)
+    def _drop_update(self, monitor: DropMonitor, name: str, t: float, carried=()) -> None:
+        held, other = self._finger_contact(monitor.body, carried)
         n_before = len(monitor.events)
         closed = bool(self.action_log and self.action_log[-1][6] > 0)
         monitor.update(t, self.scene.body_pos(name)[2], held, other, closed)

@@ -126,7 +126,7 @@ class PourEnv(FinoTaskEnv):
         return low & (d_src > SRC_R) & (d_dst > DST_R)
 
     def _monitor(self, t):
-        self._drop_update(self._drop, "src", t)
+        self._drop_update(self._drop, "src", t, carried=self.bead_ids)  # its own beads don't stop a fall
         moved_before = self._dst.first_move is not None
         self._dst.update(t, self.scene.body_pos("dst"), self.scene.body_xmat("dst"))
         if not moved_before and self._dst.first_move is not None:

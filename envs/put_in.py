@@ -14,6 +14,8 @@ from .scene import TABLE_TOP_Z, box, container
 INNER = (0.045, 0.045)
 WALL_H = 0.045
 HEAP = ("heap0", "heap1", "heap2", "heap3")
+COLOURS = {"pick": (0.85, 0.1, 0.1), "heap0": (0.1, 0.6, 0.2), "heap1": (0.15, 0.3, 0.8), "heap2": (0.9, 0.8, 0.1),
+           "heap3": (0.6, 0.2, 0.7)}
 
 
 class PlaceInEnv(FinoTaskEnv):
@@ -40,21 +42,18 @@ class PlaceInEnv(FinoTaskEnv):
     task_name = "put_in"
 
     def _bodies(self):
-        cols = [(0.1, 0.6, 0.2), (0.15, 0.3, 0.8), (0.9, 0.8, 0.1), (0.6, 0.2, 0.7)]
         return [
-            box("pick", (0.015,) * 3, 0.06, rgba=(0.85, 0.1, 0.1, 1), material="wood", pos=(0.3, 0.6, 0.9)),
+            box("pick", (0.015,) * 3, 0.06, rgba=(*COLOURS["pick"], 1), material="wood", pos=(0.3, 0.6, 0.9)),
             container("bin", INNER, WALL_H, 0.25, rgba=(0.55, 0.55, 0.6, 1), material="hard_plastic", pos=(0.5, 0.8, 0.9)),
-        ] + [box(n, (0.015,) * 3, 0.05, rgba=(*c, 1), material="wood", pos=(0.3 + 0.05 * i, 1.0, 0.9))
-             for i, (n, c) in enumerate(zip(HEAP, cols))]
+        ] + [box(n, (0.015,) * 3, 0.05, rgba=(*COLOURS[n], 1), material="wood", pos=(0.3 + 0.05 * i, 1.0, 0.9))
+             for i, n in enumerate(HEAP)]
 
     def _initialize(self, rng):
         c = WORKSPACE + rng.uniform(-0.015, 0.015, 2)
         rand = {}
         for n in ("pick", *HEAP):
             mass, fr = rng.uniform(0.04, 0.08), rng.uniform(0.7, 1.0)
-            m = self.scene.sim.model._model
-            rgba = m.geom_rgba[m.body_geomadr[self.scene.body_ids[n]]].copy()
-            rgba[:3] = np.clip(rgba[:3] + rng.uniform(-0.06, 0.06, 3), 0, 1)
+            rgba = np.r_[np.clip(np.array(COLOURS[n]) + rng.uniform(-0.06, 0.06, 3), 0, 1), 1.0]
             self._set_box(n, (0.015,) * 3, mass, rgba, fr)
             rand[n] = {"mass_kg": round(mass, 4), "friction": round(fr, 3)}
         pick_xy = c + [-0.09, -0.05] + rng.uniform(-0.01, 0.01, 2)

@@ -14,7 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import fino_sim  # noqa: F401  (selects headless EGL before MuJoCo loads)
-from robosuite.controllers import load_composite_controller_config
+from fino_sim.validate import quiet_robosuite_logs
+
+quiet_robosuite_logs()
+from robosuite.controllers import load_composite_controller_config  # noqa: E402
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask

@@ -44,7 +44,7 @@ def fake_episode(task, seed, failure=None, robot="Baxter", size=32, fps=10.0, re
         randomization={"object_x": round(float(rng.uniform(-0.05, 0.05)), 6)},
         invalid_reason="fake runaway body" if invalid else None, duration=1.0,
         arm_rgb=rgb[:, ::-1].copy() if arm_camera else None, audio=audio,
-        audio_events=[{"t": 0.55, "kind": "impact", "gain": 0.4}] if failed else [],
+        audio_events=[{"time": 0.55, "kind": "impact", "body1": "pick", "body2": "table", "impulse": 0.04}] if failed else [],
     )
 
 

@@ -132,7 +132,7 @@ def _intent_text(meta: Optional[dict]) -> str:
     if not meta or not meta.get("injection"):
         return "no injection"
     inj = meta["injection"]
-    mag = inj.get("magnitude") or {}
+    mag = inj.get("magnitude") or inj  # run_episode records param/unit/value flat in the injection
     return f"injected {inj['mode']} sev {inj['severity']:.2f} ({mag.get('value')} {mag.get('unit', '')})"
 
 
