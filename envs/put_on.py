@@ -81,7 +81,7 @@ class PutOnEnv(FinoTaskEnv):
         self._drop = DropMonitor(self.scene.body_ids["pick"])
         self._tower = [DisplacementMonitor(n, self.scene.body_pos(n), onset_m=0.004) for n in self.tower]
         self._settle = SettleTracker()
-        self._placed = None       # (t, z) when the cube was let go touching the tower
+        self._placed = None       # (t, z) when the cube was let go on the tower
         self._fall = None
         return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
@@ -92,9 +92,11 @@ class PutOnEnv(FinoTaskEnv):
         for mon in self._tower:
             mon.update(t, self.scene.body_pos(mon.name), self.scene.body_xmat(mon.name))
         if self._placed is None and self.expert.stage_log[-1][1] == "release" and not self._drop.held:
-            touching_tower = np.isin(self._contacts_of(self.scene.body_ids["pick"]),
-                                     [self.scene.body_ids[n] for n in self.tower]).any()
-            if touching_tower:
+            # let go over the tower's top face (its footprint plus the cube's half width), just above it
+            reach = self.layout["half"] + 0.015 + 0.005
+            over = np.linalg.norm(pos[:2] - self.layout["tower_xy"]) < reach
+            bottom = pos[2] - self.layout["half"]
+            if over and abs(bottom - self.layout["tower_top"]) < 0.015:
                 self._placed = (t, pos[2])
         if self._placed is not None and self._fall is None and pos[2] < self._placed[1] - 0.01:
             self._fall = t

@@ -40,7 +40,8 @@ def test_drop_louder_than_twin_and_gentle_placement(drop_pairs):
             ac.window_db(ep.audio, sr, ac.first_landing(ep)) - ac.window_db(twin.audio, sr, ac.first_landing(ep)) >= 10
         t_place = ac.placement_contact(twin)
         assert t_place is not None
-        assert ac.window_db(ep.audio, sr, ac.first_landing(ep)) - ac.window_db(twin.audio, sr, t_place) >= 10
+        # the impact itself (100 ms), the robot's whine and gripper sounds being the same in both
+        assert ac.window_db(ep.audio, sr, ac.first_landing(ep), 0.1) - ac.window_db(twin.audio, sr, t_place, 0.1) >= 10
 
 
 def test_front_end_and_levels(drop_pairs):

@@ -33,11 +33,8 @@ def run(argv, capsys) -> tuple[int, str, str]:
 
 
 def episode(task, seed, **kwargs):
-    """The fake producer's episode with its audio events in the simulator's schema (fino_sim.sensors.audio)."""
-    ep = fake_episode(task, seed, **kwargs)
-    ep.audio_events = [{"time": e["t"], "kind": e["kind"], "body1": "cube", "body2": "table", "impulse": 0.02}
-                       for e in ep.audio_events]
-    return ep
+    """The fake producer's episode (its audio events already follow fino_sim.sensors.audio's schema)."""
+    return fake_episode(task, seed, **kwargs)
 
 
 @pytest.fixture

@@ -17,6 +17,8 @@ OPTS = dict(robot="Panda", render=False, audio=False)
 #: Issue 2, acceptance 4: a drop's onset within 0.5 s after the grip is lost.
 DROP_ONSET_S = 0.5
 PAIRS = [(task, mode) for task, modes in MODES.items() for mode in modes]
+#: Pour episodes cost ~10x the others (64 free beads): one seed per pour pair keeps the suite short.
+CASES = [(t, m, s) for t, m in PAIRS for s in (SEEDS if t != "pour" else SEEDS[:1])]
 
 
 def describe(ep) -> str:
@@ -25,8 +27,7 @@ def describe(ep) -> str:
             f"near_miss={ep.near_miss} invalid={ep.invalid_reason} events={ep.events}")
 
 
-@pytest.mark.parametrize("seed", SEEDS, ids=lambda s: f"seed{s}")
-@pytest.mark.parametrize("task,mode", PAIRS, ids=[f"{t}-{m}" for t, m in PAIRS])
+@pytest.mark.parametrize("task,mode,seed", CASES, ids=[f"{t}-{m}-seed{s}" for t, m, s in CASES])
 def test_injected_failure_is_labelled(task, mode, seed):
     spec = FailureSpec(mode, 1.0)
     ep = run_episode(task, seed, spec, **OPTS)

@@ -17,7 +17,7 @@ def window_db(audio: np.ndarray, sr: int, t0: float, length: float = 0.3) -> flo
     return float(10 * np.log10(np.mean(seg ** 2) + 1e-20))
 
 
-def onset_error(audio: np.ndarray, sr: int, t_event: float, search: float = 0.25) -> float | None:
+def onset_error(audio: np.ndarray, sr: int, t_event: float, search: float = 0.1) -> float | None:
     """Seconds from ``t_event`` to the nearest audio onset within ±``search`` (None if there is none)."""
     import librosa
 
@@ -34,11 +34,18 @@ def onset_error(audio: np.ndarray, sr: int, t_event: float, search: float = 0.25
 
 
 def first_landing(episode) -> float | None:
-    """Physics time at which a dropped object first hit something after losing the grip."""
-    for e in episode.events:
-        if e["type"] == "drop":
-            return float(e["landed_at"])
-    return None
+    """Physics time (contact log, 2 ms resolution) at which a dropped object first hit something that is
+    not the robot after losing the grip; the drop event itself is only resolved to the 50 ms control step."""
+    drops = [e for e in episode.events if e["type"] == "drop"]
+    if not drops:
+        return None
+    body, t_lost = drops[0]["body"], float(drops[0]["time"])
+    for e in episode.audio_events:
+        if e.get("kind") in ("impact", "bead") and e["time"] > t_lost + 0.02 and body in (e.get("body1"), e.get("body2")):
+            other = e["body2"] if e.get("body1") == body else e["body1"]
+            if not other.startswith(("gripper", "robot")) and not other.startswith(body):
+                return float(e["time"])
+    return float(drops[0]["landed_at"])
 
 
 def placement_contact(episode, body: str = "pick") -> float | None:
