@@ -82,6 +82,7 @@ class PutOnEnv(FinoTaskEnv):
         self._tower = [DisplacementMonitor(n, self.scene.body_pos(n), onset_m=0.004) for n in self.tower]
         self._settle = SettleTracker()
         self._placed = None       # (t, z) when the cube was let go on the tower
+        self._last_held = None
         self._fall = None
         return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
@@ -91,13 +92,17 @@ class PutOnEnv(FinoTaskEnv):
         self._settle.update(t, pos, self.dt)
         for mon in self._tower:
             mon.update(t, self.scene.body_pos(mon.name), self.scene.body_xmat(mon.name))
-        if self._placed is None and self.expert.stage_log[-1][1] == "release" and not self._drop.held:
-            # let go over the tower's top face (its footprint plus the cube's half width), just above it
+        releasing = any(stage == "release" for _, stage, _ in self.expert.stage_log)
+        if self._drop.held:
+            self._last_held = (t, pos)
+        elif self._placed is None and releasing and self._last_held is not None:
+            # let go (fingers last touched it) over the tower's top face, just above it
+            t_go, p_go = self._last_held
             reach = self.layout["half"] + 0.015 + 0.005
-            over = np.linalg.norm(pos[:2] - self.layout["tower_xy"]) < reach
-            bottom = pos[2] - self.layout["half"]
-            if over and abs(bottom - self.layout["tower_top"]) < 0.015:
-                self._placed = (t, pos[2])
+            over = np.linalg.norm(p_go[:2] - self.layout["tower_xy"]) < reach
+            if over and abs(p_go[2] - self.layout["half"] - self.layout["tower_top"]) < 0.015:
+                self._placed = (t_go, p_go[2])
+            self._last_held = None
         if self._placed is not None and self._fall is None and pos[2] < self._placed[1] - 0.01:
             self._fall = t
 
