@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from fino_sim.config import MODES, ROBOTS, CROP_BOX, SensorConfig, check_choice, check_mode
+from fino_sim.config import ROBOTS, CROP_BOX, SensorConfig, check_choice, check_mode
 from fino_sim.failures import FailureSpec
 from fino_sim.policies.base import down
 

@@ -5,7 +5,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fino_sim.policies import place as expert
-from fino_sim.policies.base import Expert, down
+from fino_sim.policies.base import Expert
 
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, DropMonitor, SettleTracker, tilt_deg

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from fino_sim.policies import push as expert
-from fino_sim.policies.base import Expert, down
+from fino_sim.policies.base import Expert
 
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, SettleTracker, tilt_deg
