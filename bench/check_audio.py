@@ -37,12 +37,13 @@ def main():
         errs.append(e)
         t_place = ac.placement_contact(twin)
         if t_land is not None and t_place is not None:
-            gentle.append(ac.window_db(ep.audio, sr, t_land) - ac.window_db(twin.audio, sr, t_place))
+            # 100 ms: the impact itself; over 300 ms the robot's whine, the same in both, dominates
+            gentle.append(ac.window_db(ep.audio, sr, t_land, 0.1) - ac.window_db(twin.audio, sr, t_place, 0.1))
     ok = [e is not None and abs(e) <= 0.020 for e in errs]
     print(f"drop onset alignment (place, {a.robot}): {sum(ok)}/{len(ok)} within 20 ms; "
           f"errors ms: {[None if e is None else round(1000 * e, 1) for e in errs]}")
     if gentle:
-        print(f"drop vs gentle placement of the same cube: median {np.median(gentle):.1f} dB louder, "
+        print(f"drop vs gentle placement of the same cube (100 ms after contact): median {np.median(gentle):.1f} dB louder, "
               f"{sum(g >= 10 for g in gentle)}/{len(gentle)} >= 10 dB")
 
     for mode in a.modes.split(","):
@@ -50,7 +51,7 @@ def main():
         diffs = []
         for s in range(a.seeds):
             ep = run_episode(task, s, FailureSpec(mode, 1.0), **opts)
-            twin = ep if mode == "drop" and task == "place" else run_episode(task, s, None, **opts)
+            twin = run_episode(task, s, None, **opts)
             all_eps += [ep, twin]
             if ep.label != 1 or ep.onset is None:
                 diffs.append(None)
