@@ -189,7 +189,6 @@ class FinoTaskEnv(gym.Env):
         self._grip_fault(False)
         sim = self.scene.sim
         sim.data.time = 0.0  # the episode clock: frames, events, phases and audio all start here
-        self._t0 = 0.0
         self.events: list[dict] = []
         self.injection = None
         if failure is not None:
@@ -266,7 +265,7 @@ class FinoTaskEnv(gym.Env):
 
     @property
     def time(self) -> float:
-        return round(float(self.scene.sim.data.time - self._t0), 6)
+        return round(float(self.scene.sim.data.time), 6)
 
     @property
     def phase(self) -> str:
@@ -326,9 +325,8 @@ class FinoTaskEnv(gym.Env):
     def _start_sensors(self, rng):
         """Sensors are created on first use (rendering contexts) and re-seeded every episode."""
         if self.sensors.render and self._camera is None:
-            from fino_sim.sensors.camera import RGBDCamera, make_fast
+            from fino_sim.sensors.camera import RGBDCamera
             m, d = self.scene.sim.model._model, self.scene.sim.data._data
-            make_fast(m)
             h, w = self._frame_shape
             crop = None if self.sensors.size == 640 else CROP_BOX
             self._camera = RGBDCamera(m, d, "head", h, w, crop=crop, noise=self.sensors.depth_noise)
