@@ -27,6 +27,9 @@ WORKSPACE = np.array([0.02, -0.15])
 #: Gripper yaw (about world z) each robot tracks best with its fingers down: Baxter's right arm
 #: holds a yaw of 0 with 3-6 cm of error but +90 deg within a few mm (measured).
 ROBOT_YAW = {"Baxter": 0.0, "Panda": 0.0}
+#: Robots whose ready pose is solved by inverse kinematics rather than driven to from robosuite's
+#: default joint configuration (Panda's default already suits the tasks).
+IK_READY = {"Baxter": True, "Panda": False}
 #: Ready pose of the gripper between episodes.
 HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1], TABLE_TOP_Z + 0.2])
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
@@ -112,16 +115,33 @@ class FinoTaskEnv(gym.Env):
         self._act_left = slice(*split["left"]) if "left" in split else None
         self._act_left_grip = slice(*split["left_gripper"]) if "left_gripper" in split else None
 
+    def _home_rot(self):
+        """Gripper orientation of the ready pose (pointing down); a task may override it."""
+        return down(self.yaw0)
+
     def _home_robot(self, seconds: float = 3.0) -> None:
-        """Drive the arm once to a ready pose (gripper down above the workspace) and make that
-        the reset configuration, so every episode starts from rest in the same pose."""
+        """Bring the arm once to a ready pose (gripper above the workspace) and make that the reset
+        configuration, so every episode starts from rest in the same pose. Robots in
+        ``IK_READY`` are first put in an inverse-kinematics posture (see ``posture.py``)."""
         from scipy.spatial.transform import Rotation, Slerp
 
         self.scene.reset()
         d = self.scene.sim.data
+        target = self._home_rot()
+        if IK_READY[self.robot]:
+            from .posture import ready_posture
+
+            m = self.scene.sim.model._model
+            q = ready_posture(m, d._data, self._arm_qpos, self.eef_site, HOME, target,
+                              self._r.init_qpos[: len(self._arm_qpos)], set(self.robot_bodies.tolist()))
+            init = np.array(self._r.init_qpos, float)
+            init[: len(q)] = q
+            self._r.init_qpos = init
+            self.scene.reset()
+            seconds = 1.5
         p0 = self.eef_pos()
         r0 = Rotation.from_matrix(d.site_xmat[self.eef_site].reshape(3, 3))
-        slerp = Slerp([0, 1], Rotation.concatenate([r0, down(self.yaw0)]))
+        slerp = Slerp([0, 1], Rotation.concatenate([r0, target]))
         self._left_park = self._left_park_pose() if self._act_left is not None else None
         n = int(seconds / self.dt)
         for k in range(n):

@@ -92,15 +92,24 @@ def box(name, half, mass, **kw) -> BodySpec:
     return BodySpec(name, [Part("box", tuple(half))], mass, **kw)
 
 
+#: Half sizes and cup-frame centre of the side lug (``cup(tab="side")``): a plate sticking out at -x.
+LUG_HALF = (0.022, 0.006, 0.014)
+LUG_Z = 0.01
+
+
 def cup(name, radius, height, mass, wall=0.004, segments=16, tab=False, **kw) -> BodySpec:
-    """An open cylindrical cup (ring of wall segments + bottom); ``tab`` adds a grip tab at +y."""
+    """An open cylindrical cup (ring of wall segments + bottom). ``tab=True`` adds a vertical grip
+    tab at +y rising above the rim (grasped from above); ``tab="side"`` a lug at -x (grasped from
+    the side, the cup then turned about the lug by the wrist)."""
     half_w = radius * math.tan(math.pi / segments) + 0.0015
     parts = [Part("cylinder", (radius, 0.003), (0, 0, -height / 2 + 0.003), name="bottom")]
     for k in range(segments):
         a = 2 * math.pi * k / segments
         r = radius - wall / 2
         parts.append(Part("box", (wall / 2, half_w, height / 2), (r * math.cos(a), r * math.sin(a), 0.0), (0, 0, a)))
-    if tab:
+    if tab == "side":
+        parts.append(Part("box", LUG_HALF, (-(radius + LUG_HALF[0] - 0.003), 0.0, LUG_Z), name="tab"))
+    elif tab:
         parts.append(Part("box", (0.012, 0.006, 0.03), (0.0, radius + 0.006, height / 2 + 0.01), name="tab"))
     return BodySpec(name, parts, mass, **kw)
 
