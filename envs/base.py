@@ -23,15 +23,14 @@ from .scene import TABLE_TOP_Z, FinoScene
 
 #: Where the working arm works (world x, y): in front of Baxter's right arm, reachable by Panda too.
 WORKSPACE = np.array([0.02, -0.15])
-#: Head camera: above and behind the table on the robot side, looking down at the workspace.
-#: Gripper yaw (about world z) each robot tracks best with its fingers down: Baxter's right arm
-#: holds a yaw of 0 with 3-6 cm of error but +90 deg within a few mm (measured).
+#: Gripper yaw (about world z) with the fingers down: the fingers close along world y.
 ROBOT_YAW = {"Baxter": 0.0, "Panda": 0.0}
 #: Robots whose ready pose is solved by inverse kinematics rather than driven to from robosuite's
 #: default joint configuration (Panda's default already suits the tasks).
 IK_READY = {"Baxter": True, "Panda": False}
 #: Ready pose of the gripper between episodes.
 HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1], TABLE_TOP_Z + 0.2])
+#: Head camera: above and behind the table on the robot side, looking down at the workspace.
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
 
@@ -115,9 +114,9 @@ class FinoTaskEnv(gym.Env):
         self._act_left = slice(*split["left"]) if "left" in split else None
         self._act_left_grip = slice(*split["left_gripper"]) if "left_gripper" in split else None
 
-    def _home_rot(self):
-        """Gripper orientation of the ready pose (pointing down); a task may override it."""
-        return down(self.yaw0)
+    def _home_pose(self):
+        """Ready pose of the gripper (position, orientation): pointing down above the workspace."""
+        return HOME, down(self.yaw0)
 
     def _home_robot(self, seconds: float = 3.0) -> None:
         """Bring the arm once to a ready pose (gripper above the workspace) and make that the reset
@@ -127,12 +126,12 @@ class FinoTaskEnv(gym.Env):
 
         self.scene.reset()
         d = self.scene.sim.data
-        target = self._home_rot()
+        home, target = self._home_pose()
         if IK_READY[self.robot]:
             from .posture import ready_posture
 
             m = self.scene.sim.model._model
-            q = ready_posture(m, d._data, self._arm_qpos, self.eef_site, HOME, target,
+            q = ready_posture(m, d._data, self._arm_qpos, self.eef_site, home, target,
                               self._r.init_qpos[: len(self._arm_qpos)], set(self.robot_bodies.tolist()))
             init = np.array(self._r.init_qpos, float)
             init[: len(q)] = q
@@ -146,7 +145,7 @@ class FinoTaskEnv(gym.Env):
         n = int(seconds / self.dt)
         for k in range(n):
             a = min(1.0, k / (0.6 * n))
-            act = np.concatenate([p0 + (HOME - p0) * a, slerp(a).as_rotvec(), [-1.0]])
+            act = np.concatenate([p0 + (home - p0) * a, slerp(a).as_rotvec(), [-1.0]])
             self.scene.advance(self._full_action(act))
         self._r.init_qpos = d.qpos[self._r._ref_joint_pos_indexes].copy()
 

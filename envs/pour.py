@@ -9,16 +9,25 @@ from fino_sim.policies.base import Expert
 
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, DropMonitor
-from .scene import TABLE_TOP_Z, bead, cup
+from .scene import LUG_Z, TABLE_TOP_Z, bead, cup
 
 MAX_BEADS = 64
 SRC_R, SRC_H = 0.03, 0.08
 DST_R, DST_H = 0.045, 0.06
 TAB = np.array([0.0, SRC_R + 0.006, SRC_H / 2 + 0.01])    # grip point (tab centre) in the cup frame
 LIP = np.array([0.0, -SRC_R, SRC_H / 2])                  # the rim point the beads leave over
-#: Centre of the pour layout relative to the workspace, per robot (where each arm reaches well).
-POUR_CENTRE = {"Panda": np.array([0.0, -0.04]), "Baxter": np.array([0.0, -0.11])}
-PARK = np.array([1.5, 1.5, 0.0])                            # unused beads rest on the floor here
+#: Centre of the pour layout relative to the workspace, per grip style.
+POUR_CENTRE = {"top": np.array([0.0, -0.04]), "side": np.array([0.08, 0.0])}
+#: How each robot grips the source cup: "top" (a tab, from above; the cup tilted about its lip) or
+#: "side" (a lug, gripper level; the wrist turns the cup). Baxter's wrist cannot tilt a cup held from
+#: above past ~80 deg at any pour direction over this table (inverse-kinematics search), but rolls
+#: a level gripper through 130 deg in both directions.
+GRIP_STYLE = {"Panda": "top", "Baxter": "side"}
+#: Side grip: the grip point in the cup frame (3 cm in from the lug's end; the grip site is at the fingertips).
+GRIP_SIDE = np.array([-(SRC_R + 0.025), 0.0, LUG_Z])
+#: Side grip: gripper level, pointing +x (away from the robot), fingers closing along y.
+R_SIDE = Rotation.from_matrix(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+PARK = np.array([1.5, 1.5, 0.0])                            # unused beads float here, without contacts
 
 
 class PourEnv(FinoTaskEnv):
@@ -26,7 +35,10 @@ class PourEnv(FinoTaskEnv):
 
     **Task.** On a teal cloth, a red cup with a grip tab holds 30–64 cream-coloured beads
     (chickpea-like, 8–10 mm). The robot grips the tab, lifts the cup beside a wider red target
-    cup, tilts it (about 110–125°) so the beads run into the target, untilts it and puts it back.
+    cup, tilts it (about 120–135°) so the beads run into the target, untilts it and puts it back.
+    Panda grips a tab rising above the rim from above and tilts the cup about its lip; Baxter
+    grips a lug on the cup's side with the gripper level and turns the cup with its wrist roll
+    (``GRIP_STYLE``).
 
     **Randomization (per seed).** Number of beads (30–64), bead size (8–10 mm) and mass,
     cup positions (±1.5 cm), cup masses and colours, cloth tint; expert speeds, pour angle and
@@ -50,7 +62,8 @@ class PourEnv(FinoTaskEnv):
 
     def _bodies(self):
         bodies = [
-            cup("src", SRC_R, SRC_H, 0.06, tab=True, rgba=(0.8, 0.1, 0.1, 1), material="hard_plastic", friction=1.2,
+            cup("src", SRC_R, SRC_H, 0.06, tab="side" if self.style == "side" else True, rgba=(0.8, 0.1, 0.1, 1),
+                material="hard_plastic", friction=1.2,
                 pos=(0.3, 0.6, 0.9)),
             cup("dst", DST_R, DST_H, 0.12, rgba=(0.75, 0.08, 0.1, 1), material="hard_plastic", friction=0.8,
                 pos=(0.5, 0.6, 0.9), segments=20),
@@ -58,14 +71,27 @@ class PourEnv(FinoTaskEnv):
         bodies += [bead(f"bead{i}", 0.0045, 0.0005, pos=tuple(PARK + [0.012 * i, 0, 0])) for i in range(MAX_BEADS)]
         return bodies
 
+    @property
+    def style(self) -> str:
+        return GRIP_STYLE[self.robot]
+
+    def _home_pose(self):
+        if self.style == "side":  # level gripper, behind and above the source cup
+            return np.r_[WORKSPACE + POUR_CENTRE["side"] + [-0.12, 0.0], TABLE_TOP_Z + 0.15], R_SIDE
+        return super()._home_pose()
+
     def _initialize(self, rng):
         m = self.scene.sim.model._model
-        # The layout is turned by the robot's gripper yaw, so that the fingers always close across the
-        # tab and the tilt axis is perpendicular to them (Panda pours along -y, Baxter away from itself).
-        turn = Rotation.from_rotvec([0.0, 0.0, self.yaw0])
-        c = WORKSPACE + POUR_CENTRE[self.robot] + rng.uniform(-0.01, 0.01, 2)
-        src_xy = c + turn.apply([0.0, 0.02, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
-        dst_xy = c + turn.apply([0.0, -0.13, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
+        # Top grip: the layout is turned by the gripper yaw, so that the fingers close across the tab
+        # and the tilt axis is perpendicular to them. Side grip: the cup is turned towards -y.
+        turn = Rotation.from_rotvec([0.0, 0.0, self.yaw0 if self.style == "top" else 0.0])
+        c = WORKSPACE + POUR_CENTRE[self.style] + rng.uniform(-0.01, 0.01, 2)
+        if self.style == "top":
+            src_xy = c + turn.apply([0.0, 0.02, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
+            dst_xy = c + turn.apply([0.0, -0.13, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
+        else:  # side grip: the target cup beside the source at -y
+            src_xy = c + [0.0, 0.06] + rng.uniform(-0.01, 0.01, 2)
+            dst_xy = c + [0.0, -0.07] + rng.uniform(-0.01, 0.01, 2)
         self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005], turn.as_quat(scalar_first=True))
         self.scene.set_pose("dst", np.r_[dst_xy, TABLE_TOP_Z + DST_H / 2 + 0.0005])
         for name, base in (("src", (0.8, 0.1, 0.1)), ("dst", (0.75, 0.08, 0.1))):
@@ -87,6 +113,9 @@ class PourEnv(FinoTaskEnv):
             m.body_mass[b] = bead_mass
             m.body_inertia[b] = 0.4 * bead_mass * radius ** 2 * 3  # x3: keeps the tiny spheres' spin stable
             m.geom_rgba[g, 3] = 1.0 if active else 0.0
+            # unused beads float without contacts (resting on the floor they cost solver time)
+            m.geom_contype[g] = m.geom_conaffinity[g] = 1 if active else 0
+            m.body_gravcomp[b] = 0.0 if active else 1.0
             pos = np.r_[src_xy, TABLE_TOP_Z + 0.007] + pts[i] if active else PARK + [0.012 * i, 0, radius]
             self.scene.set_pose(name, pos)
         self.n_beads = n
@@ -97,7 +126,12 @@ class PourEnv(FinoTaskEnv):
             "turn": turn,
             "target": np.r_[dst_xy, TABLE_TOP_Z],
             "target_rim": TABLE_TOP_Z + DST_H,
-            "grip_to_bottom": TAB[2] + SRC_H / 2,
+            "grip_to_bottom": (GRIP_SIDE[2] if self.style == "side" else TAB[2]) + SRC_H / 2,
+            "grip": np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2] + GRIP_SIDE,
+            "app": np.array([1.0, 0.0, 0.0]),
+            "side_rot": R_SIDE,
+            "lip_rel": LIP - GRIP_SIDE,
+            "roll_sign": 1.0,  # turning about +x by a positive angle brings the mouth to -y (wrist roll towards mid-range)
             "away": turn.apply([1.0, 0.0, 0.0])[:2],
         }
         return {"beads": n, "bead_radius_m": round(float(radius), 5), "bead_mass_kg": round(float(bead_mass), 5),
@@ -111,7 +145,8 @@ class PourEnv(FinoTaskEnv):
         self._drop = DropMonitor(self.scene.body_ids["src"])
         self._dst = DisplacementMonitor("dst", self.scene.body_pos("dst"))
         self._first_on_table = None
-        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
+        plan = expert.plan_side if self.style == "side" else expert.plan
+        return Expert(plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
     def _rest_time_pour(self) -> float:
         untilt = [t for t, stage, _ in self.expert.stage_log if stage == "untilt"]

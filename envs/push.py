@@ -11,6 +11,7 @@ from .physics import DisplacementMonitor, SettleTracker, tilt_deg
 from .scene import TABLE_TOP_Z, box, marker
 
 TARGET_RADIUS = 0.035
+TOPPLE_DEG = 45.0  # tipped past this, the box falls over; the topple onset is when it passes it
 
 
 class PushEnv(FinoTaskEnv):
@@ -27,7 +28,7 @@ class PushEnv(FinoTaskEnv):
     **Success.** The box ends upright with its centre within 3.5 cm of the target centre, and the
     block moved less than 2 cm.
 
-    **Failures (detected from physics).** ``topple`` — the box tipped past 45°;
+    **Failures (detected from physics).** ``topple`` — the box tipped past 45° (onset: when it did);
     ``collision`` — the block was displaced more than 2 cm; ``mislocalization`` — the box
     came to rest upright but more than 3.5 cm from the target.
     Injectable modes: ``mislocalize`` (the target estimate overshoots), ``collision`` (the
@@ -85,10 +86,8 @@ class PushEnv(FinoTaskEnv):
         pos = self.scene.body_pos("box")
         self._settle.update(t, pos, self.dt)
         tilt = tilt_deg(self.scene.body_xmat("box"))
-        if tilt > 15 and self._tip_start is None:
-            self._tip_start = t
-        elif tilt < 8 and self._max_tilt < 45:
-            self._tip_start = None
+        if tilt > TOPPLE_DEG and self._tip_start is None:
+            self._tip_start = t  # past 45 deg a tall box falls on: it lands about 0.2 s later
         self._max_tilt = max(self._max_tilt, tilt)
 
     def _evaluate(self):
@@ -96,7 +95,7 @@ class PushEnv(FinoTaskEnv):
         off = float(np.linalg.norm(pos[:2] - self.layout["target"][:2]))
         tilt = tilt_deg(self.scene.body_xmat("box"))
         events = []
-        toppled = self._max_tilt > 45
+        toppled = self._max_tilt > TOPPLE_DEG
         if toppled:
             events.append({"time": self._tip_start, "type": "topple", "max_tilt_deg": round(self._max_tilt, 1)})
         hit = self._block.max_disp > 0.02 or self._block.max_tilt > 20

@@ -12,6 +12,7 @@ from .physics import DisplacementMonitor, DropMonitor, SettleTracker, tilt_deg
 from .scene import TABLE_TOP_Z, box
 
 TOWER = ("base0", "base1")
+FALLEN_M = 0.015  # a piece this far below its rest height has fallen (half a cube)
 
 
 class PutOnEnv(FinoTaskEnv):
@@ -28,7 +29,8 @@ class PutOnEnv(FinoTaskEnv):
     right height) and the tower cubes stayed put.
 
     **Failures (detected from physics).** ``collapse`` — after the cube was set on the tower
-    it fell off, or the tower cubes moved/tipped; ``collision`` — the tower was pushed or tipped
+    it fell off, or the tower cubes moved/tipped (onset: a piece had dropped 1.5 cm, else the first
+    motion); ``collision`` — the tower was pushed or tipped
     before the cube was set down; ``drop`` — the cube left the fingers and fell more than 5 cm;
     ``mislocalization`` — the cube ended elsewhere without any of the above.
     Injectable modes: ``collapse`` (off-centre placement), ``drop``, ``collision`` (carry too low).
@@ -84,6 +86,8 @@ class PutOnEnv(FinoTaskEnv):
         self._placed = None       # (t, z) when the cube was let go on the tower
         self._last_held = None
         self._fall = None
+        self._fallen = None       # when a piece had dropped FALLEN_M below its rest height
+        self._tower_z0 = {n: self.scene.body_pos(n)[2] for n in self.tower}
         return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
     def _monitor(self, t):
@@ -105,6 +109,11 @@ class PutOnEnv(FinoTaskEnv):
             self._last_held = None
         if self._placed is not None and self._fall is None and pos[2] < self._placed[1] - 0.01:
             self._fall = t
+        if self._placed is not None and self._fallen is None:
+            drops = [pos[2] < self._placed[1] - FALLEN_M]
+            drops += [self.scene.body_pos(n)[2] < z0 - FALLEN_M for n, z0 in self._tower_z0.items()]
+            if any(drops):
+                self._fallen = t
 
     def _evaluate(self):
         pos = self.scene.body_pos("pick")
@@ -118,7 +127,10 @@ class PutOnEnv(FinoTaskEnv):
         for m in before:
             events.append({"time": m.first_move, "type": "collision", "body": m.name, "displacement_m": round(m.max_disp, 4)})
         if self._placed is not None and (self._fall is not None or after):
-            t = min([x for x in [self._fall] + [m.first_move for m in after] if x is not None])
+            # onset: a piece visibly fell (the structure came down, its pieces land right after),
+            # else the first slip or motion of the structure
+            t = self._fallen if self._fallen is not None else min(
+                [x for x in [self._fall] + [m.first_move for m in after] if x is not None])
             events.append({"time": t, "type": "collapse", "axis_offset_m": round(axis_off, 4)})
         elif not on_top and not before and not self._drop.events:
             events.append({"time": self._rest_time(self._settle), "type": "mislocalization", "axis_offset_m": round(axis_off, 4)})

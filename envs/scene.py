@@ -52,6 +52,7 @@ class BodySpec:
     free: bool = True
     priority: int = 1
     damping: float = 0.0      # free-joint damping: rolling resistance for beads (spheres roll forever otherwise)
+    gravcomp: float = 0.0     # nonzero compiles gravity compensation in, so it can be switched per episode
 
     def inertia(self) -> tuple:
         """Diagonal inertia of the bounding box of all parts (a fine approximation here)."""
@@ -70,6 +71,8 @@ class BodySpec:
 
     def to_xml(self) -> ET.Element:
         body = ET.Element("body", name=self.name, pos=" ".join(f"{v:.5f}" for v in self.pos))
+        if self.gravcomp:
+            body.set("gravcomp", f"{self.gravcomp:g}")
         if self.free:
             j = ET.SubElement(body, "joint", name=f"{self.name}_joint", type="free")
             if self.damping:
@@ -93,7 +96,7 @@ def box(name, half, mass, **kw) -> BodySpec:
 
 
 #: Half sizes and cup-frame centre of the side lug (``cup(tab="side")``): a plate sticking out at -x.
-LUG_HALF = (0.022, 0.006, 0.014)
+LUG_HALF = (0.03, 0.0125, 0.014)  # 2.5 cm across: Baxter's open pads are 6 cm apart, closed 1.4 cm
 LUG_Z = 0.01
 
 
@@ -134,6 +137,7 @@ def bead(name, radius, mass, **kw) -> BodySpec:
     kw.setdefault("damping", 5e-5)    # its angular part is the rolling resistance
     kw.setdefault("solref", "0.004 1")
     kw.setdefault("material", "bead")
+    kw.setdefault("gravcomp", 1.0)    # the task switches it off for the beads in use; unused ones float
     kw.setdefault("priority", 2)  # bead contact parameters (condim 1) win over the cup's
     kw.setdefault("rgba", (0.93, 0.86, 0.65, 1.0))
     return BodySpec(name, [Part("sphere", (radius,))], mass, **kw)

@@ -37,6 +37,7 @@ class Waypoint:
     hold: float = 0.0
     min_time: float = 0.0      # lower bound on the move's duration (slow rotations)
     event: str | None = None   # marks an injected perturbation starting with this waypoint
+    tol: float | None = None   # position tolerance before moving on (default: the expert's)
 
     def __post_init__(self):
         if self.phase not in PHASES:
@@ -56,6 +57,7 @@ class Expert:
     tol = 0.006
     max_wait = 1.0
     ki = 0.15
+    settled_speed = 0.02  # m/s
 
     def __init__(self, waypoints: list[Waypoint], start_pos, start_rot: Rotation, dt: float):
         if not waypoints:
@@ -69,6 +71,7 @@ class Expert:
         self._from = (np.asarray(start_pos, float), start_rot)
         self._done_at = None
         self._bias = np.zeros(3)
+        self._last_eef = None
         self._next(0.0)
 
     def _next(self, t: float) -> None:
@@ -102,7 +105,7 @@ class Expert:
         if self._done_at is None:
             w = self.waypoints[self._i]
             elapsed = t - self._t_start
-            reached = eef_pos is None or np.linalg.norm(np.asarray(eef_pos) - w.pos) < self.tol
+            reached = eef_pos is None or np.linalg.norm(np.asarray(eef_pos) - w.pos) < (w.tol or self.tol)
             if elapsed >= self._move + w.hold and (reached or elapsed >= self._move + w.hold + self.max_wait):
                 self._next(t)
         if self._done_at is None:
@@ -111,15 +114,23 @@ class Expert:
             a = min(1.0, (t - self._t_start) / self._move)
             a = a * a * (3 - 2 * a)  # smoothstep: no velocity jumps at waypoints
             pos, rot, grip = p0 + (w.pos - p0) * a, self._slerp(a), w.grip
-            if eef_pos is not None and t - self._t_start >= self._move:
-                # integral action on the residual: robosuite's OSC leaves Baxter 2-5 cm short of its targets
+            if eef_pos is not None and t - self._t_start >= self._move and self._speed(eef_pos) < self.settled_speed:
+                # integral action on the steady residual (robosuite's OSC leaves Baxter short of its
+                # targets), only once the arm has settled: integrating its lag makes it overshoot
                 self._bias = np.clip(self._bias + self.ki * (w.pos - np.asarray(eef_pos)), -0.03, 0.03)
             pos = pos + self._bias
         else:
             w = self.waypoints[-1]
             pos, rot, grip = w.pos, w.rot, w.grip
         self.t = t + self.dt
+        if eef_pos is not None:
+            self._last_eef = np.asarray(eef_pos, float).copy()
         return np.concatenate([pos, rot.as_rotvec(), [grip]]).astype(np.float32)
+
+    def _speed(self, eef_pos) -> float:
+        if self._last_eef is None:
+            return np.inf
+        return float(np.linalg.norm(np.asarray(eef_pos) - self._last_eef)) / self.dt
 
     def phases(self, end: float) -> dict[str, tuple[float, float]]:
         """Phase name -> (start, end) seconds; retreat extends to the episode's end."""

@@ -36,10 +36,11 @@ def carry_plan(pick: np.ndarray, place: np.ndarray, half: float, yaw: float, p: 
         wps.append(Waypoint("lift", "manipulate", np.r_[pick[:2], carry_z], r, 1.0, p["slow"]))
     grip = 1.0
     rz = place[2] + 0.003 if release_z is None else release_z
+    # 2 mm before lowering and before letting go: a cube set 5 mm off a 3 cm tower's axis can fall
     wps += [
         Waypoint("carry", "manipulate", np.r_[place[:2], carry_z], r_place, grip, p["speed"],
-                 event="inject" if mode in ("collision", "mislocalize", "collapse", "spill") else None),
-        Waypoint("lower", "manipulate", np.r_[place[:2], rz], r_place, grip, p["slow"], hold=0.1),
+                 event="inject" if mode in ("collision", "mislocalize", "collapse", "spill") else None, tol=0.002),
+        Waypoint("lower", "manipulate", np.r_[place[:2], rz], r_place, grip, p["slow"], hold=0.1, tol=0.002),
         Waypoint("release", "manipulate", np.r_[place[:2], rz], r_place, -1.0, p["slow"], hold=p["release_time"]),
         Waypoint("withdraw", "retreat", np.r_[place[:2], rz + above + half], r_place, -1.0, p["slow"]),
         Waypoint("home", "retreat", home, down(yaw0), -1.0, p["speed"]),

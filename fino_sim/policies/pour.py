@@ -1,4 +1,9 @@
-"""Scripted pour: grip the cup's tab, lift, move beside the target cup, tilt about x, untilt, put it back."""
+"""Scripted pour: grip the cup, lift, move beside the target cup, tilt it, untilt, put it back.
+
+Two grips: ``plan`` grips a tab from above and tilts the cup about its lip (Panda); ``plan_side``
+grips a side lug with the gripper level and turns the cup with the wrist alone (Baxter, whose
+wrist cannot reach a 120 deg tilt from above; found by an inverse-kinematics search).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -63,6 +68,58 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
         Waypoint("lower", "manipulate", tab + [0, 0, 0.004], r, 1.0, p["slow"], hold=0.1),
         Waypoint("release", "manipulate", tab + [0, 0, 0.004], r, -1.0, p["slow"], hold=p["release_time"]),
         Waypoint("withdraw", "retreat", tab + [0, 0, p["above"]], r, -1.0, p["slow"]),
+        Waypoint("home", "retreat", home, r, -1.0, p["speed"]),
+    ]
+    return wps
+
+
+def plan_side(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
+    """Side grip: the roll axis is the gripper's approach axis ``app`` (level), through the lug."""
+    grip, app, r, home = layout["grip"], layout["app"], layout["side_rot"], layout["home"]
+    mode = injection["mode"] if injection else None
+    lip_rel = layout["lip_rel"]          # source lip relative to the grip point, cup upright
+    # Grip point such that, turned by 105 deg (when the beads run), the lip is 2.5 cm above the
+    # target cup's centre.
+    lip_goal = np.r_[layout["target"][:2], layout["target_rim"] + 0.025]
+    sign = layout["roll_sign"]
+    pour_at = lip_goal - Rotation.from_rotvec(app * sign * np.deg2rad(105)).apply(lip_rel)
+    if mode == "spill":
+        pour_at[:2] += app[:2] * injection["value"] / 100.0
+    safe_z = max(pour_at[2], layout["target_rim"] + layout["grip_to_bottom"] + 0.03)
+    carry_z = safe_z
+    if mode == "collision":
+        carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection["value"] / 100.0
+    back = grip - app * 0.08
+    wps = [
+        Waypoint("reach", "approach", back + [0, 0, p["above"]], r, -1.0, p["speed"]),
+        Waypoint("align", "approach", back, r, -1.0, p["slow"]),
+        Waypoint("insert", "approach", grip, r, -1.0, p["slow"], hold=0.1),
+        Waypoint("grasp", "manipulate", grip, r, 1.0, p["slow"], hold=p["grip_time"]),
+    ]
+    if mode == "drop":
+        lift = grip + [0, 0, injection["value"] / 100.0]
+        wps += [Waypoint("lift", "manipulate", lift, r, 1.0, p["slow"]),
+                Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, 1.0, p["slow"], hold=0.3, event="inject")]
+    else:
+        wps.append(Waypoint("lift", "manipulate", np.r_[grip[:2], max(carry_z, safe_z)], r, 1.0, p["slow"]))
+    wps.append(Waypoint("carry", "manipulate", np.r_[pour_at[:2], carry_z], r, 1.0, p["speed"] * 0.7,
+                        event="inject" if mode in ("spill", "collision") else None))
+    if carry_z != pour_at[2]:
+        wps.append(Waypoint("descend", "manipulate", pour_at, r, 1.0, p["slow"]))
+    angles = np.linspace(0.5, p["tilt"], 7)
+    dt_tilt = 1.5 * p["tilt_time"] / (len(angles) - 1)  # Baxter's wrist roll lags ~30 deg at the top grip's pace
+    turned = [Rotation.from_rotvec(app * sign * a) * r for a in angles]
+    for k, rk in enumerate(turned):
+        wps.append(Waypoint("tilt", "manipulate", pour_at, rk, 1.0, p["slow"], min_time=dt_tilt if k else 0.5,
+                            hold=p["pour_hold"] if k == len(angles) - 1 else 0.0))
+    for rk in turned[-2::-2]:
+        wps.append(Waypoint("untilt", "manipulate", pour_at, rk, 1.0, p["slow"], min_time=0.25))
+    wps += [
+        Waypoint("raise", "manipulate", np.r_[pour_at[:2], safe_z], r, 1.0, p["slow"]),
+        Waypoint("return", "manipulate", np.r_[grip[:2], safe_z], r, 1.0, p["speed"] * 0.7),
+        Waypoint("lower", "manipulate", grip + [0, 0, 0.004], r, 1.0, p["slow"], hold=0.1),
+        Waypoint("release", "manipulate", grip + [0, 0, 0.004], r, -1.0, p["slow"], hold=p["release_time"]),
+        Waypoint("withdraw", "retreat", back + [0, 0, 0.004], r, -1.0, p["slow"]),
         Waypoint("home", "retreat", home, r, -1.0, p["speed"]),
     ]
     return wps
