@@ -1,8 +1,10 @@
 """Cost of contact logging (ms per 20 Hz control step = 25 substeps) and synthesis (ms per episode second).
 
-Run: python bench/bench_audio.py
+Run: python bench/bench_audio.py [--episodes push pour]
 Scenes are raw MuJoCo (no robosuite): a box dropped on a table, and 64 beads poured into a cup
-that stands on the table (10-70+ active contacts per substep once they settle).
+that stands on the table (10-70+ active contacts per substep once they settle). ``bench_stream``
+runs real task episodes (Panda, expert) and times the offline render against the same signal
+streamed in 50 ms blocks (one AudioStream.advance per 20 Hz control step; CPU time, best of 3).
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 import mujoco
 import numpy as np
 
-from fino_sim.sensors.audio import RobotSoundLog, synthesize
+from fino_sim.sensors.audio import AudioStream, RobotSoundLog, synthesize
 from fino_sim.sensors.contacts import ContactLogger
 
 SUBSTEPS = 25  # 2 ms physics steps per 20 Hz control step
@@ -80,6 +82,38 @@ def bench_synthesis(log, seconds: float = 10.0, repeats: int = 3) -> None:
           f"{log.n_impacts} impacts, {log.n_slides} slide samples, 7-joint robot log; best of {repeats})")
 
 
+def bench_stream(task: str, repeats: int = 3) -> None:
+    from fino_sim.rollout import make_env
+
+    env = make_env(task, robot="Panda", render=False, audio=True)
+    env.reset(seed=0)
+    while not env.done:
+        env.step(env.expert_action())
+    log, robot, duration = env._contacts.to_arrays(), env._robot_sound, env.time
+    ends = np.arange(1, int(round(duration / 0.05)) + 1) * 0.05
+    offline = streamed = np.inf
+    for r in range(repeats):
+        t0 = time.process_time()
+        ref = synthesize(log, robot, duration, np.random.default_rng(r))[0]
+        offline = min(offline, time.process_time() - t0)
+        t0 = time.process_time()
+        s = AudioStream(np.random.default_rng(r))
+        blocks = [s.advance(log, robot, t) for t in ends]
+        audio = s.finish(duration)[0]
+        streamed = min(streamed, time.process_time() - t0)
+        assert np.array_equal(np.concatenate(blocks), ref) and np.array_equal(audio, ref)
+    print(f"{task} episode ({duration:.1f} s, {log.n_impacts} impacts, {log.n_slides} slide samples): synthesis "
+          f"{1e3 * offline / duration:.1f} ms per episode second offline, {1e3 * streamed / duration:.1f} streamed "
+          f"in 50 ms blocks (identical samples)")
+
+
 if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", nargs="*", default=["place", "push", "pour"])
+    a = ap.parse_args()
     bench_logging(16)
     bench_synthesis(bench_logging(64))
+    for task in a.episodes:
+        bench_stream(task)

@@ -33,6 +33,7 @@ HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1], TABLE_TOP_Z + 0.2])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
+AUDIO_RATE = 16000
 
 
 def look_at(pos, target) -> np.ndarray:
@@ -87,6 +88,12 @@ class FinoTaskEnv(gym.Env):
         }
         if arm_camera:
             obs["arm_rgb"] = spaces.Box(0, 255, (h, w, 3), np.uint8)
+        #: microphone samples per control step (16 kHz at 20 Hz: 800)
+        self._audio_block = int(round(AUDIO_RATE * self.dt))
+        if audio:
+            # the microphone's last control step as its stream delivered it (7 ms behind the physics
+            # clock; Episode.audio is the whole waveform on the physics clock)
+            obs["audio"] = spaces.Box(-1.0, 1.0, (self._audio_block,), np.float32)
         self.observation_space = spaces.Dict(obs)
         self.failure: FailureSpec | None = None
         self.expert = None
@@ -390,12 +397,13 @@ class FinoTaskEnv(gym.Env):
         self.scene.substep_hook = None
         if not self.use_audio:
             return
-        from fino_sim.sensors.audio import RobotSoundLog
+        from fino_sim.sensors.audio import AudioStream, RobotSoundLog
         from fino_sim.sensors.contacts import ContactLogger
 
         if not hasattr(self, "_materials"):
             self._materials = self._body_materials()
-        self._audio_rng = rng
+        self._audio_stream = AudioStream(np.random.default_rng(int(rng.integers(2**63))))
+        self._audio_last = np.zeros(self._audio_block, np.float32)
         self._contacts = ContactLogger(self.scene.sim.model, self._materials, rng=rng)
         self._contacts.prime(self.scene.sim.data)
         self._robot_sound = RobotSoundLog()
@@ -409,13 +417,14 @@ class FinoTaskEnv(gym.Env):
         if self.use_audio:
             qv = self.scene.sim.data.qvel
             self._robot_sound.append(t, qv[self._arm_qvel], qv[self._grip_qvel])
+            block = self._audio_stream.advance(self._contacts, self._robot_sound, t)
+            n = len(self._audio_last)
+            self._audio_last = block[-n:] if len(block) >= n else np.r_[self._audio_last[len(block):], block]
 
     def _finish_audio(self) -> None:
         if not self.use_audio or self.invalid_reason is not None:
             return
-        from fino_sim.sensors.audio import synthesize
-
-        audio, events, info = synthesize(self._contacts, self._robot_sound, self.time, self._audio_rng, return_info=True)
+        audio, events, info = self._audio_stream.finish(self.time)
         self.audio_result = (audio, events)
         self.randomization["audio"] = {k: v for k, v in info.items() if isinstance(v, (int, float, str, list, dict))}
 
@@ -428,6 +437,8 @@ class FinoTaskEnv(gym.Env):
         }
         if self.sensors.arm_camera:
             obs["arm_rgb"] = self.arm_frames[-1].copy() if self.arm_frames else np.zeros((h, w, 3), np.uint8)
+        if self.use_audio:
+            obs["audio"] = self._audio_last.copy()
         return obs
 
     def _info(self) -> dict:

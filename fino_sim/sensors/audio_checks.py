@@ -49,13 +49,16 @@ def first_landing(episode) -> float | None:
 
 
 def placement_contact(episode, body: str = "pick") -> float | None:
-    """Time of the carried object's first impact with the table after it was grasped (a placement)."""
-    grasp = [t for t, stage, _ in episode.config["stages"] if stage == "grasp"]
+    """Time of the carried object's first impact with the table after it was grasped (a placement);
+    a placement too gentle to log an impact (set down, not dropped) is timed by its release stage."""
+    stages = episode.config["stages"]
+    grasp = [t for t, stage, _ in stages if stage == "grasp"]
     t_grasp = grasp[0] if grasp else 0.0
     for e in episode.audio_events:
         if e.get("kind") == "impact" and e["time"] > t_grasp + 0.5 and {e.get("body1"), e.get("body2")} >= {body, "table"}:
             return float(e["time"])
-    return None
+    release = [t for t, stage, _ in stages if stage == "release" and t > t_grasp]
+    return float(release[0]) if release else None
 
 
 def mfcc_ok(audio: np.ndarray, sr: int) -> bool:
