@@ -21,6 +21,7 @@ def main():
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--robot", default="Panda")
     ap.add_argument("--modes", default="drop,collapse,spill,topple")
+    ap.add_argument("--spill-seeds", type=int, default=None, help="seeds for spill (pour is slow; default --seeds)")
     a = ap.parse_args()
     opts = dict(robot=a.robot, render=False)
     sr = 16000
@@ -49,7 +50,8 @@ def main():
     for mode in a.modes.split(","):
         task = ac.TWIN_MODES[mode]
         diffs = []
-        for s in range(a.seeds):
+        n_seeds = a.spill_seeds if mode == "spill" and a.spill_seeds is not None else a.seeds
+        for s in range(n_seeds):
             ep = run_episode(task, s, FailureSpec(mode, 1.0), **opts)
             twin = run_episode(task, s, None, **opts)
             all_eps += [ep, twin]
