@@ -27,6 +27,15 @@ def sample_params(rng: np.random.Generator) -> dict:
     }
 
 
+def _lift(at: np.ndarray, lift_z: float, r, p: dict, injection: dict | None) -> list[Waypoint]:
+    """Lift the gripped cup to ``lift_z``; with a drop injection, lift by its value and slip there."""
+    if injection and injection["mode"] == "drop":
+        lift = at + [0, 0, injection["value"] / 100.0]
+        return [Waypoint("lift", "manipulate", lift, r, 1.0, p["slow"]),
+                Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, 1.0, p["slow"], hold=0.3, event="inject")]
+    return [Waypoint("lift", "manipulate", np.r_[at[:2], lift_z], r, 1.0, p["slow"])]
+
+
 def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
     tab, home, lip_vec = layout["tab"], layout["home"], layout["lip_vec"]
     mode = injection["mode"] if injection else None
@@ -48,12 +57,7 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
         Waypoint("descend", "approach", tab, r, -1.0, p["slow"], hold=0.1),
         Waypoint("grasp", "manipulate", tab, r, 1.0, p["slow"], hold=p["grip_time"]),
     ]
-    if mode == "drop":
-        lift = tab + [0, 0, injection["value"] / 100.0]
-        wps += [Waypoint("lift", "manipulate", lift, r, 1.0, p["slow"]),
-                Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, 1.0, p["slow"], hold=0.3, event="inject")]
-    else:
-        wps.append(Waypoint("lift", "manipulate", np.r_[tab[:2], max(carry_z, grip_at[0][2] + 0.03)], r, 1.0, p["slow"]))
+    wps += _lift(tab, max(carry_z, grip_at[0][2] + 0.03), r, p, injection)
     wps.append(Waypoint("carry", "manipulate", above_start, r, 1.0, p["speed"] * 0.7,
                         event="inject" if mode in ("spill", "collision") else None))
     dt_tilt = p["tilt_time"] / (len(angles) - 1)
@@ -96,12 +100,7 @@ def plan_side(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
         Waypoint("insert", "approach", grip, r, -1.0, p["slow"], hold=0.1),
         Waypoint("grasp", "manipulate", grip, r, 1.0, p["slow"], hold=p["grip_time"]),
     ]
-    if mode == "drop":
-        lift = grip + [0, 0, injection["value"] / 100.0]
-        wps += [Waypoint("lift", "manipulate", lift, r, 1.0, p["slow"]),
-                Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, 1.0, p["slow"], hold=0.3, event="inject")]
-    else:
-        wps.append(Waypoint("lift", "manipulate", np.r_[grip[:2], max(carry_z, safe_z)], r, 1.0, p["slow"]))
+    wps += _lift(grip, max(carry_z, safe_z), r, p, injection)
     wps.append(Waypoint("carry", "manipulate", np.r_[pour_at[:2], carry_z], r, 1.0, p["speed"] * 0.7,
                         event="inject" if mode in ("spill", "collision") else None))
     if carry_z != pour_at[2]:
