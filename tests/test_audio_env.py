@@ -55,3 +55,23 @@ def test_same_seed_same_samples(drop_pairs):
     again = run_episode("place", 0, FailureSpec("drop", 1.0), **OPTS)
     assert np.array_equal(again.audio, drop_pairs[0][0].audio)
     assert again.audio_events == drop_pairs[0][0].audio_events
+
+
+def test_step_observation_is_the_streamed_microphone():
+    """obs['audio'] is the last control step of the microphone as the stream delivered it: the
+    episode's waveform, 'latency' samples behind the physics clock (zeros before time 0)."""
+    env = fino_sim.rollout.make_env("push", robot="Panda", render=False, audio=True)
+    obs, _ = env.reset(seed=1)
+    n = env.observation_space["audio"].shape[0]
+    assert obs["audio"].shape == (n,) and not obs["audio"].any()
+    seen = [(0, obs["audio"])]
+    while not env.done:
+        obs, *_ = env.step(env.expert_action())
+        assert obs["audio"].dtype == np.float32 and obs["audio"].shape == (n,)
+        seen.append((int(round(env.time * 16000)), obs["audio"]))
+    audio = env.audio_result[0]
+    lag = int(round(env.randomization["audio"]["stream_latency_s"] * 16000))
+    padded = np.r_[np.zeros(n, np.float32), audio]
+    for k, block in seen[1:]:
+        end = max(k - lag, 0)
+        assert np.array_equal(block, padded[end:end + n]), k
