@@ -81,10 +81,12 @@ def main():
     t = time.perf_counter()
     synthesize(env._contacts, env._robot_sound, env.time, np.random.default_rng(0))
     synth_s = time.perf_counter() - t
-    log_ms = per_step[True] - per_step[False] - synth_s * 1000 / n
+    # the env synthesizes as it steps (AudioStream), so the difference holds logging and streamed synthesis
+    audio_ms = per_step[True] - per_step[False]
     print(f"push episode ({a.robot}, {n} control steps, one run): {per_step[False]:.1f} ms/step without audio, "
-          f"{per_step[True]:.1f} with; contact + robot logging ~{log_ms:.2f} ms per control step; "
-          f"synthesis {synth_s * 1000 / env.time:.1f} ms per episode second ({synth_s:.2f} s for {env.time:.1f} s)")
+          f"{per_step[True]:.1f} with; contact + robot logging + streamed synthesis ~{audio_ms:.2f} ms per control step; "
+          f"offline synthesis of the same logs {synth_s * 1000 / env.time:.1f} ms per episode second "
+          f"({synth_s:.2f} s for {env.time:.1f} s)")
 
 
 if __name__ == "__main__":
