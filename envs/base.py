@@ -1,7 +1,8 @@
 """The shared Gymnasium environment over a :class:`~fino_sim.envs.scene.FinoScene`.
 
 A task subclass supplies small hooks: ``_bodies`` / ``_markers`` (load scene), ``_initialize``
-(per-episode randomization from the seed), ``_expert`` (the scripted solver for this episode,
+(per-episode randomization from the seed; it sets ``self.layout``, to which the base adds the
+gripper's ``home`` position and ``yaw0``), ``_expert`` (the scripted solver for this episode,
 failure injection included), ``_monitor`` (per-step failure-event detectors) and ``_evaluate``
 (goal check -> named booleans, final failure events).
 """
@@ -223,6 +224,7 @@ class FinoTaskEnv(gym.Env):
         self.randomization.update(self._initialize(rng))
         sim.forward()
         self._left_park = self._left_park_pose() if self._act_left is not None else None
+        self.layout.update(home=self.eef_pos(), yaw0=self.yaw0)  # every expert starts and ends here
         self.expert = self._expert(rng)
         self._obs_rng = np.random.default_rng(int(rng.integers(2**63)))
         self._next_frame = 0.0

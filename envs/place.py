@@ -75,8 +75,6 @@ class PickPlaceEnv(FinoTaskEnv):
         return rand
 
     def _expert(self, rng):
-        self.layout["home"] = self.eef_pos()
-        self.layout["yaw0"] = self.yaw0
         self.params = expert.sample_params(rng)
         self.layout["pick"] = self.scene.body_pos("pick")
         wps = expert.plan(self.layout, self.params, self.injection)

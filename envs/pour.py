@@ -138,8 +138,6 @@ class PourEnv(FinoTaskEnv):
                 "src_xy": [round(float(v), 4) for v in src_xy], "dst_xy": [round(float(v), 4) for v in dst_xy]}
 
     def _expert(self, rng):
-        self.layout["home"] = self.eef_pos()
-        self.layout["yaw0"] = self.yaw0
         self.params = expert.sample_params(rng)
         self.layout["lip_vec"] = self.layout["turn"].apply(LIP - TAB)
         self._drop = DropMonitor(self.scene.body_ids["src"])

@@ -72,8 +72,6 @@ class PushEnv(FinoTaskEnv):
                 "block_xy": [round(float(v), 4) for v in block_xy], "target_xy": [round(float(v), 4) for v in target[:2]]}
 
     def _expert(self, rng):
-        self.layout["home"] = self.eef_pos()
-        self.layout["yaw0"] = self.yaw0
         self.params = expert.sample_params(rng)
         self._block = DisplacementMonitor("block", self.scene.body_pos("block"))
         self._settle = SettleTracker()

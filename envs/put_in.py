@@ -84,8 +84,6 @@ class PlaceInEnv(FinoTaskEnv):
         return rand
 
     def _expert(self, rng):
-        self.layout["home"] = self.eef_pos()
-        self.layout["yaw0"] = self.yaw0
         self.layout["pick"] = self.scene.body_pos("pick")
         from scipy.spatial.transform import Rotation
         self.layout["yaw"] = float(Rotation.from_matrix(self.scene.body_xmat("pick")).as_euler("xyz")[2])

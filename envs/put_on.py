@@ -76,8 +76,6 @@ class PutOnEnv(FinoTaskEnv):
         return rand
 
     def _expert(self, rng):
-        self.layout["home"] = self.eef_pos()
-        self.layout["yaw0"] = self.yaw0
         self.layout["pick"] = self.scene.body_pos("pick")
         self.params = expert.sample_params(rng)
         self._drop = DropMonitor(self.scene.body_ids["pick"])
