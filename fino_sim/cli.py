@@ -37,6 +37,7 @@ def cmd_validate(args) -> int:
     example:
       fino-sim validate --task all --seeds 50 --robot Baxter
       fino-sim validate --task place,pour --seeds 5 --robot Panda --severities 1.0 --workers 2
+      fino-sim validate --task pour --seeds 50 --severities 1.0 --log pour50.jsonl   # re-run to resume
     """
     import time
 
@@ -45,12 +46,13 @@ def cmd_validate(args) -> int:
     workers = default_workers() if args.workers is None else args.workers
     t0 = time.perf_counter()
     rows = validate(args.task, args.seeds, robot=args.robot, severities=args.severities,
-                    workers=workers, progress=not args.no_progress)
+                    workers=workers, progress=not args.no_progress, log=args.log)
     wall = time.perf_counter() - t0
     print(format_table(rows))
     episodes = sum(r["n"] for r in rows)
     print(f"\n{episodes} episodes, robot {args.robot}, {workers} worker(s), {wall:.1f} s wall; "
-          f"s/episode excludes building the envs ({sum(r['build_s'] for r in rows):.1f} s in all)")
+          f"s/episode excludes building the envs ({sum(r['build_s'] for r in rows):.1f} s in all)"
+          + (f"; episodes already in {args.log} were reused, not re-run" if args.log else ""))
     violated = check_acceptance(rows)
     for note in unchecked_criteria(rows):
         print(f"not checked: {note}")
@@ -166,6 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default="Baxter", help=f"robot ({', '.join(ROBOTS)})")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: number of cores)")
     p.add_argument("--severities", default="1.0,0.5", help="comma list of severities in [0, 1]")
+    p.add_argument("--log", default=None, help="JSON-lines file of per-episode outcomes, appended as they finish; "
+                                               "episodes already in it are not run again (resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     d = _generate_defaults()

@@ -105,36 +105,97 @@ def run_job(job: tuple) -> dict:
     failure = None if mode is None else FailureSpec(mode, severity)
     ep = run_episode(task, seed, failure=failure, **_options(robot))
     t2 = time.perf_counter()
-    return {"task": task, "mode": mode, "severity": severity, "seed": seed,
+    return {"task": task, "mode": mode, "severity": severity, "seed": seed, "robot": robot,
             "label": ep.label, "failure_types": list(ep.failure_types), "onset": ep.onset,
             "near_miss": bool(ep.near_miss), "invalid": bool(ep.invalid), "invalid_reason": ep.invalid_reason,
             "build_s": t1 - t0, "wall_s": t2 - t1}
 
 
 def plan_jobs(tasks: Iterable[str], seeds: int, robot: str, severities: Sequence[float]) -> list[tuple]:
-    """Every episode of a validation run, grouped by task (so a worker reuses its envs)."""
+    """Every episode of a validation run, grouped by task (so a worker reuses its envs), seed by seed
+    (so a run stopped early has logged every condition about equally often)."""
     jobs = []
     for task in tasks:
         conditions = [(None, None)] + [(m, s) for m in MODES[task] for s in severities]
-        for mode, sev in conditions:
-            jobs += [(task, mode, sev, seed, robot) for seed in range(seeds)]
+        jobs += [(task, mode, sev, seed, robot) for seed in range(seeds) for mode, sev in conditions]
     return jobs
 
 
-def _run_all(jobs: list[tuple], workers: int, progress: bool) -> list[dict]:
+_KEY = ("task", "mode", "severity", "seed", "robot")
+
+
+def job_key(job_or_record) -> tuple:
+    """``(task, mode, severity, seed, robot)`` of a job tuple or an outcome record."""
+    if isinstance(job_or_record, dict):
+        return tuple(job_or_record[k] for k in _KEY)
+    return tuple(job_or_record)
+
+
+def load_log(path: str) -> dict[tuple, dict]:
+    """The outcome records already in a ``--log`` file, by job key.
+
+    A last line cut short (the run was killed while writing it) is dropped with a warning; any other
+    line that is not a complete record is an error naming the file and the line.
+    """
+    import json
+    import warnings
+
+    if not os.path.exists(path):
+        return {}
+    with open(path, encoding="utf-8") as f:
+        lines = f.read().split("\n")
+    records: dict[tuple, dict] = {}
+    need = set(_KEY) | {"label", "failure_types", "onset", "near_miss", "invalid", "build_s", "wall_s"}
+    last = max((i for i, line in enumerate(lines) if line.strip()), default=-1)
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            missing = need - set(rec) if isinstance(rec, dict) else need
+        except json.JSONDecodeError:
+            rec, missing = None, None
+        if rec is None or missing:
+            if i == last and not lines[i].endswith("}"):
+                warnings.warn(f"{path}: line {i + 1} is cut short (a killed run); that episode is run again")
+                continue
+            what = "is not JSON" if rec is None else f"lacks the field(s) {sorted(missing)}"
+            raise ValueError(f"{path}: line {i + 1} {what}; expected one outcome record per line "
+                             f"as written by 'fino-sim validate --log'")
+        records[job_key(rec)] = rec
+    return records
+
+
+def _append(path: str, record: dict) -> None:
+    import json
+
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(record) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _run_all(jobs: list[tuple], workers: int, progress: bool, log: Optional[str] = None) -> list[dict]:
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), unit="ep", desc="validate", disable=not progress, dynamic_ncols=True)
-    results: list[dict] = []
+    known = load_log(log) if log else {}
+    results: list[dict] = [known[job_key(j)] for j in jobs if job_key(j) in known]
+    jobs = [j for j in jobs if job_key(j) not in known]
+    bar = tqdm(total=len(jobs) + len(results), initial=len(results), unit="ep", desc="validate",
+               disable=not progress, dynamic_ncols=True)
 
     def done(r: dict) -> None:
+        if log:
+            _append(log, r)
         results.append(r)
         fails = sum(x["label"] == 1 for x in results)
         bar.set_postfix({"task": r["task"], "failure": fails, "success": sum(x["label"] == 0 for x in results)}, refresh=False)
         bar.update(1)
 
     try:
-        if workers == 1 or len(jobs) <= 1:
+        if not jobs:
+            pass
+        elif workers == 1 or len(jobs) <= 1:
             quiet_robosuite_logs()
             for job in jobs:
                 done(run_job(job))
@@ -187,18 +248,20 @@ def summarize(task: str, mode: Optional[str], severity: Optional[float], results
 
 
 def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = "Baxter",
-             severities: Union[str, Sequence[float]] = (1.0, 0.5), workers: int = 1, progress: bool = True) -> list[dict]:
+             severities: Union[str, Sequence[float]] = (1.0, 0.5), workers: int = 1, progress: bool = True,
+             log: Optional[str] = None) -> list[dict]:
     """Run the validation episodes and return one row per (task, mode or "none", severity).
 
     ``tasks``: "all", a comma list or a sequence; ``seeds``: episodes per row (seeds 0..seeds-1);
-    ``workers`` > 1 runs a 'spawn' process pool, each process building its own envs.
+    ``workers`` > 1 runs a 'spawn' process pool, each process building its own envs; ``log``: a JSON-lines
+    file that gets every outcome record as it finishes, and whose records are reused (a stopped run resumes).
     """
     tasks = parse_tasks(tasks)
     seeds = _check_int("seeds", seeds)
     check_choice("robot", robot, ROBOTS)
     severities = parse_severities(severities)
     workers = _check_int("workers", workers)
-    results = _run_all(plan_jobs(tasks, seeds, robot, severities), workers, progress)
+    results = _run_all(plan_jobs(tasks, seeds, robot, severities), workers, progress, log)
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         groups.setdefault((r["task"], r["mode"], r["severity"]), []).append(r)
