@@ -134,8 +134,9 @@ def job_key(job_or_record) -> tuple:
 def load_log(path: str) -> dict[tuple, dict]:
     """The outcome records already in a ``--log`` file, by job key.
 
-    A last line cut short (the run was killed while writing it) is dropped with a warning; any other
-    line that is not a complete record is an error naming the file and the line.
+    A last line cut short (the run was killed while writing it) is dropped with a warning and cut from
+    the file, so that new records start on a line of their own; any other line that is not a complete
+    record is an error naming the file and the line.
     """
     import json
     import warnings
@@ -158,6 +159,8 @@ def load_log(path: str) -> dict[tuple, dict]:
         if rec is None or missing:
             if i == last and not lines[i].endswith("}"):
                 warnings.warn(f"{path}: line {i + 1} is cut short (a killed run); that episode is run again")
+                with open(path, "r+", encoding="utf-8") as f:
+                    f.truncate(len("\n".join(lines[:i]).encode("utf-8")) + (1 if i else 0))
                 continue
             what = "is not JSON" if rec is None else f"lacks the field(s) {sorted(missing)}"
             raise ValueError(f"{path}: line {i + 1} {what}; expected one outcome record per line "

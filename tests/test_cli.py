@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import fcntl
+import json
 import logging
 import re
 import subprocess
@@ -251,3 +252,53 @@ def test_validate_end_to_end_place_panda():
         assert success + failure + invalid == 100
         assert float(cells[12]) > 0
     assert "acceptance:" in proc.stdout
+
+
+# ----------------------------------------------------------------------------- validate --log (resume)
+def _fake_job(calls):
+    def run_job(job):
+        task, mode, severity, seed, robot = job
+        calls.append(job)
+        fail = mode is not None
+        return {"task": task, "mode": mode, "severity": severity, "seed": seed, "robot": robot,
+                "label": int(fail), "failure_types": ["topple"] if mode == "topple" else (["collision"] if fail else []),
+                "onset": 1.0 if fail else None, "near_miss": False, "invalid": False, "invalid_reason": None,
+                "build_s": 0.0, "wall_s": 0.5}
+    return run_job
+
+
+def test_validate_log_resumes_a_stopped_run(tmp_path, monkeypatch):
+    import fino_sim.validate as v
+
+    calls = []
+    monkeypatch.setattr(v, "run_job", _fake_job(calls))
+    log = tmp_path / "push.jsonl"
+    full = v.validate("push", 3, robot="Panda", severities="1.0", progress=False, log=str(log))
+    assert len(calls) == 12 and len(log.read_text().splitlines()) == 12
+    assert [c[3] for c in calls[:4]] == [0, 0, 0, 0]          # seed by seed: a partial log covers every mode
+
+    lines = log.read_text().splitlines()
+    log.write_text("\n".join(lines[:7]) + "\n" + lines[7][:25])   # killed while writing the 8th record
+    calls.clear()
+    with pytest.warns(UserWarning, match="line 8 is cut short"):
+        resumed = v.validate("push", 3, robot="Panda", severities="1.0", progress=False, log=str(log))
+    assert [job[3:] for job in calls] == [(1, "Panda"), (2, "Panda"), (2, "Panda"), (2, "Panda"), (2, "Panda")]
+    assert [{k: r[k] for k in r if k != "build_s"} for r in resumed] == [{k: r[k] for k in r if k != "build_s"} for r in full]
+
+    calls.clear()
+    v.validate("push", 3, robot="Baxter", severities="1.0", progress=False, log=str(log))
+    assert len(calls) == 12                                    # another robot's records are not reused
+
+
+@pytest.mark.parametrize("bad, expected", [
+    ('{"task": "push"}', "line 1 lacks the field(s) ['build_s', 'failure_types'"),
+    ("not json at all}", "line 1 is not JSON"),
+])
+def test_validate_log_rejects_a_bad_line(tmp_path, bad, expected):
+    from fino_sim.validate import load_log
+
+    log = tmp_path / "bad.jsonl"
+    log.write_text(bad + "\n" + json.dumps({"task": "push"}) + "\n")
+    with pytest.raises(ValueError) as e:
+        load_log(str(log))
+    assert str(log) in str(e.value) and expected in str(e.value)
