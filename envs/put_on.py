@@ -86,6 +86,7 @@ class PutOnEnv(FinoTaskEnv):
         self._fall = None
         self._fallen = None       # when a piece had dropped FALLEN_M below its rest height
         self._tower_z0 = {n: self.scene.body_pos(n)[2] for n in self.tower}
+        self._prev_z = None       # (t, heights) of the pieces at the previous control step
         return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
 
     def _monitor(self, t):
@@ -108,10 +109,11 @@ class PutOnEnv(FinoTaskEnv):
         if self._placed is not None and self._fall is None and pos[2] < self._placed[1] - 0.01:
             self._fall = t
         if self._placed is not None and self._fallen is None:
-            drops = [pos[2] < self._placed[1] - FALLEN_M]
-            drops += [self.scene.body_pos(n)[2] < z0 - FALLEN_M for n, z0 in self._tower_z0.items()]
-            if any(drops):
-                self._fallen = t
+            limit = np.r_[self._placed[1], list(self._tower_z0.values())] - FALLEN_M
+            z = np.r_[pos[2], [self.scene.body_pos(n)[2] for n in self._tower_z0]]
+            if np.any(z < limit):
+                self._fallen = t if self._prev_z is None else _crossing(self._prev_z, (t, z), limit)
+            self._prev_z = (t, z)
 
     def _evaluate(self):
         pos = self.scene.body_pos("pick")
@@ -134,6 +136,15 @@ class PutOnEnv(FinoTaskEnv):
             events.append({"time": self._rest_time(self._settle), "type": "mislocalization", "axis_offset_m": round(axis_off, 4)})
         goal = {"on_top": bool(on_top), "upright": tilt_deg(self.scene.body_xmat("pick")) < 20, "tower_intact": not moved}
         return goal, events
+
+
+def _crossing(prev, now, limit) -> float:
+    """When the first piece passed below its limit, interpolated between two control steps (a falling
+    cube lands within tens of ms, so the 50 ms step alone can date the fall after its first impact)."""
+    (t0, z0), (t1, z1) = prev, now
+    below = z1 < limit
+    frac = np.clip((z0[below] - limit[below]) / np.maximum(z0[below] - z1[below], 1e-9), 0.0, 1.0)
+    return round(float(t0 + (t1 - t0) * frac.min()), 4)
 
 
 def _quat(yaw):

@@ -263,7 +263,8 @@ def test_robot_motion_and_gripper_are_heard_and_logged():
     for k in range(41):
         t = k / 20
         moving = 0.5 <= t < 1.5
-        log.append(t, np.full(7, 0.4 if moving else 0.0), 0.05 if 1.6 <= t < 1.9 else 0.0)
+        # 0.13: the summed finger speed of Panda's gripper opening (Baxter's: 0.10)
+        log.append(t, np.full(7, 0.4 if moving else 0.0), 0.13 if 1.6 <= t < 1.9 else 0.0)
     m, _ = box_scene(0.1)
     empty = ContactLogger(m, {0: "table", 1: "wood"}, rng=np.random.default_rng(0))
     audio, events = synthesize(empty, log, 2.0, np.random.default_rng(0))

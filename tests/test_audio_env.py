@@ -75,3 +75,21 @@ def test_step_observation_is_the_streamed_microphone():
     for k, block in seen[1:]:
         end = max(k - lag, 0)
         assert np.array_equal(block, padded[end:end + n]), k
+
+
+@pytest.fixture(scope="module")
+def collapse_pair():
+    return run_episode("put_on", 3, FailureSpec("collapse", 1.0), **OPTS), run_episode("put_on", 3, None, **OPTS)
+
+
+def test_collapse_onset_is_not_after_the_landing_and_louder_than_twin(collapse_pair):
+    ep, twin = collapse_pair
+    assert ep.label == 1 and ep.failure_types == ["collapse"] and twin.label == 0
+    placed = [t for t, stage, _ in ep.config["stages"] if stage == "release"][0]
+    landings = [e["time"] for e in ep.audio_events if e["kind"] == "impact" and e["time"] > placed
+                and {e["body1"], e["body2"]} == {"pick", "table"}]
+    # the onset is dated between control steps: the cube's first hit on the table is inside the window
+    assert landings and ep.onset <= landings[0] < ep.onset + 0.3, (ep.onset, landings)
+    sr = ep.sample_rate
+    # the gripper opens in both; the falling cube is what stands out
+    assert ac.window_db(ep.audio, sr, ep.onset) - ac.window_db(twin.audio, sr, ep.onset) >= 10

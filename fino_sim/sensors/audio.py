@@ -37,6 +37,13 @@ the raw MuJoCo scenes of ``tests/test_audio.py``; reproduce with the calls there
   -44..-34 range): the dominant background while the arm moves, above the room's -62..-52 and
   ~10-15 dB under a 6 cm wooden cube dropped 5-12 cm (300 ms RMS -30..-23 dBFS); with the earlier
   range a drop's 300 ms stood only 4-9 dB above the same episode without the drop.
+* gripper: ``gripper_dbfs_range`` -62..-52 dBFS RMS at ``gripper_ref_speed`` (0.05, summed finger
+  speed); the fingers open at 0.10-0.14 (Baxter, Panda), 6-8 dB above that, so a gripper motor
+  opening or closing sounds at about -55..-44 dBFS: as loud as the arm moving at typical speeds,
+  a small gear motor's share of the robot's noise. It was -46..-36, which put the opening gripper
+  at -39..-28 dBFS, louder than the arm and than a 3 cm cube falling 3 cm off a tower
+  (300 ms RMS about -42 dBFS): the gripper, which opens right before a collapse, was then the
+  loudest thing in the 300 ms after it (collapse twins 3/20 at >= 10 dB).
 * impacts: ``level_dbfs`` = -14 dBFS is the peak of a 5 cm, 0-dB-loudness body ringing after a
   1 m/s velocity change. A 0.2 kg wooden box dropped 15 cm on the table peaks at -7 dBFS
   (median; max -3), 30 cm at -3 (max 0, clipping < 0.01 % of a 0.8 s clip); ceramic and metal
@@ -232,7 +239,7 @@ class AudioConfig:
     whine_dbfs_range: Range = (-52.0, -42.0)  # RMS with every joint at whine_ref_speed
     whine_ref_speed: float = 1.0              # rad/s
     whine_hz_per_rad_s: Range = (250.0, 1200.0)
-    gripper_dbfs_range: Range = (-46.0, -36.0)
+    gripper_dbfs_range: Range = (-62.0, -52.0)  # RMS at gripper_ref_speed (see module doc)
     gripper_ref_speed: float = 0.05           # finger speed (m/s or rad/s) at the reference level
     gripper_hz_per_speed: Range = (3000.0, 8000.0)
     highpass_hz_range: Range = (60.0, 120.0)
