@@ -112,13 +112,11 @@ def run_job(job: tuple) -> dict:
 
 
 def plan_jobs(tasks: Iterable[str], seeds: int, robot: str, severities: Sequence[float]) -> list[tuple]:
-    """Every episode of a validation run, grouped by task (so a worker reuses its envs), seed by seed
-    (so a run stopped early has logged every condition about equally often)."""
-    jobs = []
-    for task in tasks:
-        conditions = [(None, None)] + [(m, s) for m in MODES[task] for s in severities]
-        jobs += [(task, mode, sev, seed, robot) for seed in range(seeds) for mode, sev in conditions]
-    return jobs
+    """Every episode of a validation run, seed by seed, each seed with every task and condition, so a run
+    stopped early has logged every (task, mode) about equally often (a worker keeps one env per task)."""
+    tasks = list(tasks)
+    conditions = {task: [(None, None)] + [(m, s) for m in MODES[task] for s in severities] for task in tasks}
+    return [(task, mode, sev, seed, robot) for seed in range(seeds) for task in tasks for mode, sev in conditions[task]]
 
 
 _KEY = ("task", "mode", "severity", "seed", "robot")
