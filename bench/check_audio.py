@@ -25,14 +25,19 @@ def main():
     a = ap.parse_args()
     opts = dict(robot=a.robot, render=False)
     sr = 16000
-    all_eps = []
+    modes = a.modes.split(",")
+    memo = {}
+
+    def run(task, seed, mode):   # each episode once: the drop pairs serve the alignment and the twins
+        key = (task, seed, mode)
+        if key not in memo:
+            memo[key] = run_episode(task, seed, None if mode is None else FailureSpec(mode, 1.0), **opts)
+        return memo[key]
 
     errs = []
     gentle = []
-    for s in range(a.seeds):
-        ep = run_episode("place", s, FailureSpec("drop", 1.0), **opts)
-        twin = run_episode("place", s, None, **opts)
-        all_eps += [ep, twin]
+    for s in range(a.seeds if "drop" in modes else 0):
+        ep, twin = run("place", s, "drop"), run("place", s, None)
         t_land = ac.first_landing(ep)
         e = None if t_land is None else ac.onset_error(ep.audio, sr, t_land)
         errs.append(e)
@@ -41,20 +46,19 @@ def main():
             # 100 ms: the impact itself; over 300 ms the robot's whine, the same in both, dominates
             gentle.append(ac.window_db(ep.audio, sr, t_land, 0.1) - ac.window_db(twin.audio, sr, t_place, 0.1))
     ok = [e is not None and abs(e) <= 0.020 for e in errs]
-    print(f"drop onset alignment (place, {a.robot}): {sum(ok)}/{len(ok)} within 20 ms; "
-          f"errors ms: {[None if e is None else round(1000 * e, 1) for e in errs]}")
+    if errs:
+        print(f"drop onset alignment (place, {a.robot}): {sum(ok)}/{len(ok)} within 20 ms; "
+              f"errors ms: {[None if e is None else round(1000 * e, 1) for e in errs]}")
     if gentle:
         print(f"drop vs gentle placement of the same cube (100 ms after contact): median {np.median(gentle):.1f} dB louder, "
               f"{sum(g >= 10 for g in gentle)}/{len(gentle)} >= 10 dB")
 
-    for mode in a.modes.split(","):
+    for mode in modes:
         task = ac.TWIN_MODES[mode]
         diffs = []
         n_seeds = a.spill_seeds if mode == "spill" and a.spill_seeds is not None else a.seeds
         for s in range(n_seeds):
-            ep = run_episode(task, s, FailureSpec(mode, 1.0), **opts)
-            twin = run_episode(task, s, None, **opts)
-            all_eps += [ep, twin]
+            ep, twin = run(task, s, mode), run(task, s, None)
             if ep.label != 1 or ep.onset is None:
                 diffs.append(None)
                 continue
@@ -63,6 +67,7 @@ def main():
         print(f"twins {task}/{mode}: {sum(good)}/{len(good)} seeds >= 10 dB louder in the 300 ms after onset; "
               f"dB: {[None if d is None else round(d, 1) for d in diffs]}")
 
+    all_eps = list(memo.values())
     finite = sum(ac.mfcc_ok(e.audio, sr) for e in all_eps)
     clip = max(ac.clip_fraction(e.audio) for e in all_eps)
     print(f"MFCC finite: {finite}/{len(all_eps)} episodes; worst clipped share {100 * clip:.3f}%")
