@@ -194,9 +194,7 @@ def _run_all(jobs: list[tuple], workers: int, progress: bool, log: Optional[str]
         bar.update(1)
 
     try:
-        if not jobs:
-            pass
-        elif workers == 1 or len(jobs) <= 1:
+        if workers == 1 or len(jobs) <= 1:
             quiet_robosuite_logs()
             for job in jobs:
                 done(run_job(job))
