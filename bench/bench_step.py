@@ -4,7 +4,7 @@ Run by hand (numbers for the README / issue 2's closing note):
 
     python bench/bench_step.py                                  # Baxter and Panda, every task, 3 episodes
     python bench/bench_step.py --robots Panda --tasks push place --episodes 2
-    python bench/bench_step.py --skip-physics --render-task put_on   # frames only
+    python bench/bench_step.py --skip-physics --render-task put_on   # frames only (full and decimated meshes)
 
 Physics: a control step is ``env.step(env.expert_action())`` with ``render=False, audio=False``
 (the scripted expert, the controller at every substep, the failure detectors), timed over whole
@@ -47,9 +47,9 @@ def run_physics(robot: str, task: str, episodes: int) -> dict:
             "s_ep": float(np.mean(ep_s)), "realtime": 1000 * env.dt / ms, "labels": labels}
 
 
-def run_render(robot: str, task: str, size: int, frames: int) -> dict:
+def run_render(robot: str, task: str, size: int, frames: int, mesh_fraction: float) -> dict:
     """ms per frame of the env's head camera, sampled along an episode (so the arm and objects move)."""
-    env = make_env(task, robot=robot, size=size, render=True, audio=False, depth_noise=True)
+    env = make_env(task, robot=robot, size=size, render=True, audio=False, depth_noise=True, mesh_fraction=mesh_fraction)
     env.reset(seed=0)
     cam, rng = env._camera, np.random.default_rng(0)
     noisy, clean = [], []
@@ -64,7 +64,7 @@ def run_render(robot: str, task: str, size: int, frames: int) -> dict:
         if term or trunc:
             env.reset(seed=len(noisy))
     h, w = env._frame_shape
-    return {"robot": robot, "size": f"{w}x{h}", "ms_frame": 1000 * float(np.median(noisy)),
+    return {"robot": robot, "size": f"{w}x{h}", "mesh": mesh_fraction, "ms_frame": 1000 * float(np.median(noisy)),
             "ms_frame_clean": 1000 * float(np.median(clean)), "frames": len(noisy)}
 
 
@@ -76,6 +76,8 @@ def main(argv=None) -> None:
     ap.add_argument("--render-task", default="push", choices=list(TASKS), help="scene used for ms/frame")
     ap.add_argument("--frames", type=int, default=40, help="frames per (robot, size) for ms/frame")
     ap.add_argument("--fps", type=float, default=10.0, help="camera rate for the render share of a step")
+    ap.add_argument("--mesh-fractions", type=float, nargs="+", default=[1.0, 0.1],
+                    help="visual-mesh face shares to time (1.0 = full meshes; 0.1 = the envs' default)")
     ap.add_argument("--skip-physics", action="store_true")
     ap.add_argument("--skip-render", action="store_true")
     args = ap.parse_args(argv)
@@ -102,15 +104,21 @@ def main(argv=None) -> None:
 
     if not args.skip_render:
         print(f"\nhead camera ({args.render_task} scene), median ms per frame; RGB + z-depth from one pass")
-        print(f"{'robot':<7} {'frame':<8} {'ms/frame':>9} {'no noise':>9} {'frames/step':>12} {'render share':>13}")
+        print(f"{'robot':<7} {'frame':<8} {'meshes':>6} {'ms/frame':>9} {'no noise':>9} {'frames/step':>12} {'render share':>13}")
         for robot in args.robots:
             base = phys.get((robot, args.render_task))
             for size in (224, 640):
-                r = run_render(robot, args.render_task, size, args.frames)
-                per_step = args.fps * make_env(args.render_task, robot=robot, render=False, audio=False).dt
-                share = "" if base is None else f"{r['ms_frame'] * per_step / (base + r['ms_frame'] * per_step):12.0%}"
-                print(f"{robot:<7} {r['size']:<8} {r['ms_frame']:9.1f} {r['ms_frame_clean']:9.1f} {per_step:12.2f} {share:>13}",
-                      flush=True)
+                ms = {}
+                for mf in args.mesh_fractions:
+                    r = run_render(robot, args.render_task, size, args.frames, mf)
+                    ms[mf] = r["ms_frame"]
+                    per_step = args.fps * make_env(args.render_task, robot=robot, render=False, audio=False).dt
+                    share = "" if base is None else f"{r['ms_frame'] * per_step / (base + r['ms_frame'] * per_step):12.0%}"
+                    print(f"{robot:<7} {r['size']:<8} {mf:6g} {r['ms_frame']:9.1f} {r['ms_frame_clean']:9.1f} {per_step:12.2f} "
+                          f"{share:>13}", flush=True)
+                if len(ms) > 1:
+                    lo, hi = min(ms), max(ms)
+                    print(f"{robot:<7} {f'{size}':<8} ms/frame ratio meshes {hi:g}/{lo:g}: {ms[hi] / ms[lo]:.2f}")
         print(f"render share = frame cost / (physics step + frame cost) per control step at {args.fps:g} Hz")
 
 

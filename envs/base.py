@@ -57,7 +57,7 @@ class FinoTaskEnv(gym.Env):
 
     def __init__(self, task: str | None = None, robot: str = "Baxter", size: int = 224, fps: float = 10.0,
                  render: bool = True, depth_noise: bool = True, arm_camera: bool = False, audio: bool = True,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, mesh_fraction: float = 0.1):
         if task is not None and task != self.task_name:
             raise ValueError(f"{type(self).__name__} is task {self.task_name!r}, got task={task!r}")
         check_choice("robot", robot, ROBOTS)
@@ -65,12 +65,13 @@ class FinoTaskEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.robot = robot
         self.yaw0 = ROBOT_YAW[robot]
-        self.sensors = SensorConfig(size=size, fps=fps, depth_noise=depth_noise, arm_camera=arm_camera, render=render)
+        self.sensors = SensorConfig(size=size, fps=fps, depth_noise=depth_noise, arm_camera=arm_camera, render=render,
+                                    mesh_fraction=mesh_fraction)
         self.use_audio = audio
         self.render_mode = render_mode
         self.metadata = dict(self.metadata, render_fps=fps)
         self.scene = FinoScene(robot, self._bodies(), self._markers(), (HEAD_CAM_POS, look_at(HEAD_CAM_POS, HEAD_CAM_TARGET)),
-                               solver=self.solver)
+                               solver=self.solver, mesh_fraction=mesh_fraction if render else None)
         self.dt = self.scene.control_timestep
         self._setup_robot()
         self._home_robot()

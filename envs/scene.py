@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import fino_sim  # noqa: F401  (selects headless EGL before MuJoCo loads)
+from fino_sim.sensors.camera import decimate_visual_meshes
 from fino_sim.validate import quiet_robosuite_logs
 
 quiet_robosuite_logs()
@@ -170,8 +171,10 @@ class FinoScene(ManipulationEnv):
     """
 
     def __init__(self, robot: str, bodies: list[BodySpec], markers: list[ET.Element], head_camera, arm_camera=False,
-                 control_freq: int = 20, solver: str | None = None, table_rgba=(0.92, 0.92, 0.9, 1.0)):
+                 control_freq: int = 20, solver: str | None = None, table_rgba=(0.92, 0.92, 0.9, 1.0),
+                 mesh_fraction: float | None = None):
         self._bodies = bodies
+        self._mesh_fraction = mesh_fraction
         self._markers = markers
         self._head_camera = head_camera
         self._solver = solver
@@ -212,6 +215,14 @@ class FinoScene(ManipulationEnv):
         if q is None:
             q = ET.SubElement(vis, "quality")
         q.set("offsamples", "0")
+
+    def _initialize_sim(self, xml_string=None):
+        # Visual-only meshes decimated (render cost follows the triangle count); collision meshes,
+        # masses and inertias are untouched, so the physics is the same with or without.
+        xml = xml_string if xml_string else self.model.get_xml()
+        if self._mesh_fraction is not None and self._mesh_fraction < 1.0:
+            xml = decimate_visual_meshes(xml, self._mesh_fraction)
+        super()._initialize_sim(xml_string=xml)
 
     def _setup_references(self):
         super()._setup_references()

@@ -56,7 +56,9 @@ class SensorConfig:
     """Head camera (and optional arm camera) settings.
 
     ``size=224`` renders FAILURE's 224x224 table crop directly; ``size=640`` renders the
-    full 640x480 frame, whose crop box is :data:`CROP_BOX`.
+    full 640x480 frame, whose crop box is :data:`CROP_BOX`. ``mesh_fraction``: the share of
+    faces the robot's visual-only meshes keep when rendering (1.0 = the full meshes; see
+    :func:`fino_sim.sensors.camera.decimate_visual_meshes`).
     """
 
     size: int = 224
@@ -64,12 +66,15 @@ class SensorConfig:
     depth_noise: bool = True
     arm_camera: bool = False
     render: bool = True
+    mesh_fraction: float = 0.1
 
     def __post_init__(self):
         if self.size not in (224, 640) and not (16 <= int(self.size) <= 224):
             raise ValueError(f"size must be 224 (FAILURE crop), 640 (full 640x480 frame) or 16..224 for low-res tests, got {self.size!r}")
         if not (0 < float(self.fps) <= 20):
             raise ValueError(f"fps must be in (0, 20] (the control rate is 20 Hz), got {self.fps!r}")
+        if not (0 < float(self.mesh_fraction) <= 1):
+            raise ValueError(f"mesh_fraction must be in (0, 1] (1 = full visual meshes), got {self.mesh_fraction!r}")
 
     @property
     def resolution(self) -> tuple[int, int]:

@@ -8,7 +8,7 @@ from .episode import Episode
 from .failures import FailureSpec
 
 _ENV_CACHE: dict[tuple, object] = {}
-_OPTIONS = ("robot", "size", "fps", "render", "depth_noise", "arm_camera", "audio")
+_OPTIONS = ("robot", "size", "fps", "render", "depth_noise", "arm_camera", "audio", "mesh_fraction")
 
 
 def make_env(task: str, **options):
@@ -34,7 +34,8 @@ def run_episode(task: str, seed: int, failure: FailureSpec | None = None, **opti
 
     ``failure`` is a :class:`FailureSpec` or None; options: ``robot`` ("Baxter" | "Panda"),
     ``size`` (224 = FAILURE crop, 640 = full 640x480 frame, or a small size for tests), ``fps``,
-    ``render`` (False = physics only), ``depth_noise``, ``arm_camera``, ``audio``.
+    ``render`` (False = physics only), ``depth_noise``, ``arm_camera``, ``audio``, ``mesh_fraction``
+    (share of faces kept by the visual meshes when rendering; 1.0 = full meshes).
     """
     check_task(task)
     if failure is not None:
@@ -66,6 +67,7 @@ def episode_from_env(env, task, seed, failure, info) -> Episode:
         invalid_reason=info.get("invalid_reason"),
         config={"task": task, "robot": env.robot, "size": env.sensors.size, "fps": env.sensors.fps,
                 "render": env.sensors.render, "depth_noise": env.sensors.depth_noise,
+                "mesh_fraction": env.sensors.mesh_fraction,
                 "arm_camera": env.sensors.arm_camera, "audio": env.use_audio, "control_freq": int(round(1 / env.dt)),
                 "goal": info.get("goal", {}), "stages": [list(s) for s in env.expert.stage_log]},
         injection=None if env.injection is None else dict(env.injection),

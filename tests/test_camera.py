@@ -345,3 +345,27 @@ def _erode(mask):
     out[:, 1:] &= mask[:, :-1]
     out[:, :-1] &= mask[:, 1:]
     return out
+
+
+def test_envs_render_decimated_meshes_with_unchanged_physics():
+    """The envs' default mesh_fraction=0.1 decimates the robot's visual-only meshes; collision
+    meshes, masses and inertias stay, so the same seed gives the same physics bit for bit."""
+    from fino_sim.rollout import make_env
+
+    runs = {}
+    for fraction in (1.0, 0.1):
+        env = make_env("place", robot="Baxter", size=64, render=True, audio=False, mesh_fraction=fraction)
+        m = env.scene.sim.model._model
+        env.reset(seed=3)
+        qpos = []
+        for _ in range(12):
+            env.step(env.expert_action())
+            qpos.append(env.scene.sim.data._data.qpos.copy())
+        runs[fraction] = (int(m.mesh_facenum.sum()), m.body_mass.copy(), m.body_inertia.copy(), np.array(qpos),
+                          env.frames[-1].copy())
+    full, dec = runs[1.0], runs[0.1]
+    assert dec[0] < full[0] / 3, (dec[0], full[0])
+    np.testing.assert_array_equal(dec[1], full[1])
+    np.testing.assert_array_equal(dec[2], full[2])
+    np.testing.assert_array_equal(dec[3], full[3])
+    assert np.abs(dec[4].astype(int) - full[4]).mean() < 20  # the same picture, coarser shells

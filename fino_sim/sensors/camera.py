@@ -22,7 +22,10 @@ in RGB but MuJoCo does not write them to the depth buffer, while ``mj_ray`` does
 geoms that must show in depth opaque (alpha 0 geoms are skipped by both).
 
 Speed. ``make_fast`` (applied by the camera) turns MSAA and shadow maps off; cost follows the
-triangle count, so :func:`decimate_visual_meshes` (an XML processor) is the other big lever.
+triangle count, so :func:`decimate_visual_meshes` (an XML processor) is the other big lever: the
+envs apply it when they render (``mesh_fraction=0.1``: Baxter's visual meshes go from 332k to
+~98k faces, Panda's from 182k to 68k; open borders kept, so Baxter's open shells get no
+see-through gaps). ``python bench/bench_step.py --skip-physics`` times both.
 
 Lifetime. One EGL/OSMesa GL context per camera. Keep one camera per env across resets
 (robosuite ``hard_reset=False`` keeps the same model and data objects); after a hard reset call
@@ -523,8 +526,8 @@ def _nominal_pose(model: mujoco.MjModel, cid: int) -> dict[str, np.ndarray]:
     return entry
 
 
-# -- decimated visual meshes (optional render speed-up) ---------------------------------------------
-_DECIMATE_VERSION = 2
+# -- decimated visual meshes (render speed-up) ---------------------------------------------
+_DECIMATE_VERSION = 3
 
 
 def decimate_visual_meshes(xml: str, fraction: float = 0.1, *, min_faces: int = 2000,
@@ -615,7 +618,7 @@ def _simplify_method(method: str) -> str:
 def simplify_mesh(verts: np.ndarray, faces: np.ndarray, fraction: float,
                   method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Weld, then reduce to ~``fraction`` of the faces. ``quadric``: quadric edge collapse (the
-    optional ``fast-simplification`` package); ``cluster``: vertex clustering, no dependency but
+    ``fast-simplification`` package), open borders kept; ``cluster``: vertex clustering, no dependency but
     cruder (at 10% it leaves flipped, dark-shaded patches on Baxter's thin shells); ``auto``:
     quadric when installed."""
     method = _simplify_method(method)
@@ -624,8 +627,9 @@ def simplify_mesh(verts: np.ndarray, faces: np.ndarray, fraction: float,
     if method == "cluster":
         return cluster_decimate(verts, faces, int(round(fraction * len(faces))))
     import fast_simplification
+    # open borders kept: Baxter's shells are open meshes, and collapsing their rims opens see-through gaps
     v, f = fast_simplification.simplify(verts.astype(np.float32), faces.astype(np.int32),
-                                        target_reduction=1.0 - fraction)
+                                        target_reduction=1.0 - fraction, preserve_border=True)
     return np.asarray(v, np.float64), _clean_faces(np.asarray(f, np.int64))
 
 
