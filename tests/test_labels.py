@@ -55,3 +55,10 @@ def test_no_injection_succeeds(task, seed):
     assert ep.spec is None and ep.injection is None, info
     assert ep.label == 0, f"expert failed without injection: {info}"
     assert ep.failure_types == [] and ep.onset is None and not ep.near_miss, info
+
+
+def test_clean_push_of_a_light_tall_box_does_not_topple():
+    """Baxter push seed 24 (a 0.12 kg, 12.9 cm box) toppled without injection when the expert's contact
+    height could be as low as 2.5 cm (validation seeds 24, 28, 34 and 44 did, at 2.55-2.8 cm)."""
+    ep = run_episode("push", 24, None, robot="Baxter", render=False, audio=False)
+    assert ep.label == 0 and ep.failure_types == [], describe(ep)

@@ -10,7 +10,10 @@ def sample_params(rng: np.random.Generator) -> dict:
     return {
         "speed": float(rng.uniform(0.18, 0.28)),
         "push_speed": float(rng.uniform(0.05, 0.08)),
-        "height": float(rng.uniform(0.025, 0.035)),   # contact height above the table
+        # Contact height above the table. Below ~3 cm the box tipped over: seeds 24, 28, 34 and 44 of
+        # the Baxter validation toppled at 2.55-2.8 cm (the range was 2.5-3.5) and pushed cleanly at a
+        # fixed 3.2 and 3.8; the topple injection starts at 4 cm.
+        "height": float(rng.uniform(0.031, 0.037)),
         "standoff": float(rng.uniform(0.03, 0.05)),
         "above": float(rng.uniform(0.05, 0.08)),
     }
