@@ -29,8 +29,11 @@ ROBOT_YAW = {"Baxter": 0.0, "Panda": 0.0}
 #: Robots whose ready pose is solved by inverse kinematics rather than driven to from robosuite's
 #: default joint configuration (Panda's default already suits the tasks).
 IK_READY = {"Baxter": True, "Panda": False}
-#: Ready pose of the gripper between episodes.
-HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1], TABLE_TOP_Z + 0.2])
+#: Ready pose of the gripper between episodes: beside the workspace, right of the head camera's
+#: 224x224 crop, so that the first and last frames show the table and the arm enters from one edge
+#: and leaves again, as in FAILURE. (It was 27 cm further left, above the workspace's near edge:
+#: Baxter's forearm then filled 56-72 % of the crop in the first and last frames.)
+HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1] - 0.27, TABLE_TOP_Z + 0.2])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])

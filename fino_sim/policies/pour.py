@@ -12,6 +12,11 @@ from scipy.spatial.transform import Rotation
 
 from .base import Waypoint, down
 
+#: Top grip: height of the pivoting lip above the target cup's rim during the pour. At 7.5 cm
+#: Panda's wrist (link6) came down onto the table at full tilt in clean pours (seed 0: an impact of
+#: 1.5-1.8 N s, the loudest sound of the episode); at 9.5 cm it clears it (seeds 0-3).
+LIP_ABOVE_RIM = 0.095
+
 
 def sample_params(rng: np.random.Generator) -> dict:
     return {
@@ -43,7 +48,7 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
     axis = turn.apply([1.0, 0.0, 0.0])   # tilt axis, perpendicular to the fingers
     r = down(yaw0)
     # The pour pivots about the cup's lip, held still above the target cup's mouth.
-    lip = np.r_[layout["target"][:2] + turn.apply([0.0, 0.02, 0.0])[:2], layout["target_rim"] + 0.075]
+    lip = np.r_[layout["target"][:2] + turn.apply([0.0, 0.02, 0.0])[:2], layout["target_rim"] + LIP_ABOVE_RIM]
     if mode == "spill":
         lip[:2] += layout["away"] * injection["value"] / 100.0
     angles = np.linspace(0.7, p["tilt"], 7)

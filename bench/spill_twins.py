@@ -1,0 +1,72 @@
+"""Why a spill is (or is not) 10 dB louder than its clean twin (issue 3, acceptance 2), run by hand:
+
+    python bench/spill_twins.py --seeds 0 1 2 --robot Panda
+
+Per seed, the injected spill (severity 1.0) and its clean twin: the onset (first bead at rest on the
+table), the energy of both in the 300 ms after it and their difference, what the clean twin's
+expert is doing then (stage, and whether the arm moves), and the logged contact events of each in
+that window by kind and body pair (beads are one name).
+"""
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+
+import numpy as np
+
+import fino_sim  # noqa: F401  (EGL before MuJoCo)
+from fino_sim import FailureSpec, run_episode
+from fino_sim.sensors import audio_checks as ac
+
+SR = 16000
+WINDOW_S = 0.3
+
+
+def stage_at(episode, t: float) -> str:
+    stage = "-"
+    for t0, name, _ in episode.config["stages"]:
+        if t0 <= t:
+            stage = name
+    return stage
+
+
+def arm_speed(episode, t0: float, t1: float) -> float:
+    """Mean summed joint speed (rad/s) of the arm over [t0, t1), from the proprio log (control rate)."""
+    q = np.asarray(episode.proprio, float)
+    dt = 1.0 / episode.config["control_freq"]
+    i0, i1 = int(t0 / dt), max(int(t0 / dt) + 2, int(t1 / dt) + 1)
+    seg = q[i0:i1, :-2]  # the last two columns are the fingers
+    return float(np.abs(np.diff(seg, axis=0)).sum(axis=1).mean() / dt) if len(seg) > 1 else 0.0
+
+
+def events_in(episode, t0: float, t1: float) -> Counter:
+    c = Counter()
+    for e in episode.audio_events:
+        if t0 <= e["time"] < t1:
+            bodies = sorted("bead" if "bead" in str(b) else str(b) for b in (e.get("body1"), e.get("body2")))
+            c[f"{e.get('kind')}:{'-'.join(bodies)}"] += 1
+    return c
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--robot", default="Panda")
+    a = ap.parse_args()
+    for s in a.seeds:
+        ep = run_episode("pour", s, FailureSpec("spill", 1.0), robot=a.robot, render=False)
+        twin = run_episode("pour", s, None, robot=a.robot, render=False)
+        if ep.label != 1 or ep.onset is None:
+            print(f"seed {s}: no spill (label {ep.label}, types {ep.failure_types})")
+            continue
+        t = float(ep.onset)
+        db_ep, db_twin = ac.window_db(ep.audio, SR, t, WINDOW_S), ac.window_db(twin.audio, SR, t, WINDOW_S)
+        print(f"seed {s}: onset {t:.2f} s; spill {db_ep:.1f} dBFS, twin {db_twin:.1f} dBFS, gap {db_ep - db_twin:.1f} dB; "
+              f"stage then: spill '{stage_at(ep, t)}', twin '{stage_at(twin, t)}'; arm speed (sum of joints) "
+              f"spill {arm_speed(ep, t, t + WINDOW_S):.2f}, twin {arm_speed(twin, t, t + WINDOW_S):.2f} rad/s")
+        print(f"  spill events: {dict(events_in(ep, t, t + WINDOW_S))}")
+        print(f"  twin events:  {dict(events_in(twin, t, t + WINDOW_S))}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
