@@ -64,7 +64,8 @@ def run_render(robot: str, task: str, size: int, frames: int, mesh_fraction: flo
         if term or trunc:
             env.reset(seed=len(noisy))
     h, w = env._frame_shape
-    return {"robot": robot, "size": f"{w}x{h}", "mesh": mesh_fraction, "ms_frame": 1000 * float(np.median(noisy)),
+    faces = int(env.scene.sim.model._model.mesh_facenum.sum())
+    return {"robot": robot, "size": f"{w}x{h}", "faces": faces, "ms_frame": 1000 * float(np.median(noisy)),
             "ms_frame_clean": 1000 * float(np.median(clean)), "frames": len(noisy)}
 
 
@@ -104,18 +105,19 @@ def main(argv=None) -> None:
 
     if not args.skip_render:
         print(f"\nhead camera ({args.render_task} scene), median ms per frame; RGB + z-depth from one pass")
-        print(f"{'robot':<7} {'frame':<8} {'meshes':>6} {'ms/frame':>9} {'no noise':>9} {'frames/step':>12} {'render share':>13}")
+        print(f"{'robot':<7} {'frame':<8} {'meshes':>6} {'faces':>7} {'ms/frame':>9} {'no noise':>9} {'frames/step':>12} "
+              f"{'render share':>13}")
         for robot in args.robots:
             base = phys.get((robot, args.render_task))
+            per_step = args.fps * make_env(args.render_task, robot=robot, render=False, audio=False).dt
             for size in (224, 640):
                 ms = {}
                 for mf in args.mesh_fractions:
                     r = run_render(robot, args.render_task, size, args.frames, mf)
                     ms[mf] = r["ms_frame"]
-                    per_step = args.fps * make_env(args.render_task, robot=robot, render=False, audio=False).dt
                     share = "" if base is None else f"{r['ms_frame'] * per_step / (base + r['ms_frame'] * per_step):12.0%}"
-                    print(f"{robot:<7} {r['size']:<8} {mf:6g} {r['ms_frame']:9.1f} {r['ms_frame_clean']:9.1f} {per_step:12.2f} "
-                          f"{share:>13}", flush=True)
+                    print(f"{robot:<7} {r['size']:<8} {mf:6g} {r['faces']:7d} {r['ms_frame']:9.1f} {r['ms_frame_clean']:9.1f} "
+                          f"{per_step:12.2f} {share:>13}", flush=True)
                 if len(ms) > 1:
                     lo, hi = min(ms), max(ms)
                     print(f"{robot:<7} {f'{size}':<8} ms/frame ratio meshes {hi:g}/{lo:g}: {ms[hi] / ms[lo]:.2f}")

@@ -74,7 +74,7 @@ class FinoTaskEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = dict(self.metadata, render_fps=fps)
         self.scene = FinoScene(robot, self._bodies(), self._markers(), (HEAD_CAM_POS, look_at(HEAD_CAM_POS, HEAD_CAM_TARGET)),
-                               solver=self.solver, mesh_fraction=mesh_fraction if render else None)
+                               solver=self.solver, mesh_fraction=self.sensors.mesh_fraction if render else None)
         self.dt = self.scene.control_timestep
         self._setup_robot()
         self._home_robot()
