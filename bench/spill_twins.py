@@ -1,11 +1,12 @@
 """Why a spill is (or is not) 10 dB louder than its clean twin (issue 3, acceptance 2), run by hand:
 
-    python bench/spill_twins.py --seeds 0 1 2 --robot Panda
+    python bench/spill_twins.py --seeds $(seq 0 19) --robot Panda
 
-Per seed, the injected spill (severity 1.0) and its clean twin: the onset (first bead at rest on the
-table), the energy of both in the 300 ms after it and their difference, what the clean twin's
-expert is doing then (stage, and whether the arm moves), and the logged contact events of each in
-that window by kind and body pair (beads are one name).
+Per seed, the injected spill (severity 1.0) and its clean twin: the onset (the first control step
+with a bead at table level outside both cups), the energy of both in the 300 ms after it and their
+difference, what the clean twin's expert is doing then (stage, and whether the arm moves), and the
+logged contact events of each in that window by kind and body pair (beads are one name). Ends with
+the share of seeds at >= 10 dB and the gaps' median.
 """
 from __future__ import annotations
 
@@ -53,6 +54,7 @@ def main():
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--robot", default="Panda")
     a = ap.parse_args()
+    gaps = []
     for s in a.seeds:
         ep = run_episode("pour", s, FailureSpec("spill", 1.0), robot=a.robot, render=False)
         twin = run_episode("pour", s, None, robot=a.robot, render=False)
@@ -61,11 +63,16 @@ def main():
             continue
         t = float(ep.onset)
         db_ep, db_twin = ac.window_db(ep.audio, SR, t, WINDOW_S), ac.window_db(twin.audio, SR, t, WINDOW_S)
+        gaps.append(db_ep - db_twin)
         print(f"seed {s}: onset {t:.2f} s; spill {db_ep:.1f} dBFS, twin {db_twin:.1f} dBFS, gap {db_ep - db_twin:.1f} dB; "
               f"stage then: spill '{stage_at(ep, t)}', twin '{stage_at(twin, t)}'; arm speed (sum of joints) "
               f"spill {arm_speed(ep, t, t + WINDOW_S):.2f}, twin {arm_speed(twin, t, t + WINDOW_S):.2f} rad/s")
         print(f"  spill events: {dict(events_in(ep, t, t + WINDOW_S))}")
         print(f"  twin events:  {dict(events_in(twin, t, t + WINDOW_S))}", flush=True)
+    if gaps:
+        g = np.array(gaps)
+        print(f"{int((g >= 10).sum())}/{len(g)} spills >= 10 dB above their twin; gap median {np.median(g):.1f} dB, "
+              f"quartiles {np.percentile(g, 25):.1f}..{np.percentile(g, 75):.1f}, range {g.min():.1f}..{g.max():.1f}")
 
 
 if __name__ == "__main__":
