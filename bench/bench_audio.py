@@ -101,10 +101,14 @@ def bench_stream(task: str, repeats: int = 3) -> None:
         blocks = [s.advance(log, robot, t) for t in ends]
         audio = s.finish(duration)[0]
         streamed = min(streamed, time.process_time() - t0)
-        assert np.array_equal(np.concatenate(blocks), ref) and np.array_equal(audio, ref)
+        # the stream runs a few ms behind the simulation clock, so its blocks are a prefix of the signal
+        # and finish() returns the whole of it
+        cat = np.concatenate(blocks)
+        assert np.array_equal(cat, ref[:len(cat)]) and np.array_equal(audio, ref)
     print(f"{task} episode ({duration:.1f} s, {log.n_impacts} impacts, {log.n_slides} slide samples): synthesis "
           f"{1e3 * offline / duration:.1f} ms per episode second offline, {1e3 * streamed / duration:.1f} streamed "
-          f"in 50 ms blocks (identical samples)")
+          f"in 50 ms blocks (identical samples; the blocks end {len(ref) - len(cat)} samples before the offline "
+          f"signal, which finish() delivers)")
 
 
 if __name__ == "__main__":
