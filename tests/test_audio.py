@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fino_sim.sensors.audio import AudioConfig, RobotSoundLog, load_materials, synthesize, to_int16
+from fino_sim.sensors.audio import AudioConfig, RobotSoundLog, synthesize, to_int16
 from fino_sim.sensors.audio_plot import plot_audio
 from fino_sim.sensors.contacts import ContactLog, ContactLogger
+from fino_sim.sensors.materials import load_materials
 
 FS = 16000
 SUBSTEPS = 25

@@ -1,6 +1,6 @@
 """Checks that synthetic audio carries the physics: onset alignment, failure-vs-twin loudness.
 
-Used by ``bench/check_audio.py`` (the 20-seed acceptance figures) and by the test suite (a few seeds).
+Used by ``bench/check_audio.py`` (the 20-seed figures) and by the test suite (a few seeds).
 """
 from __future__ import annotations
 
@@ -41,7 +41,8 @@ def first_landing(episode) -> float | None:
         return None
     body, t_lost = drops[0]["body"], float(drops[0]["time"])
     for e in episode.audio_events:
-        if e.get("kind") in ("impact", "bead") and e["time"] > t_lost + 0.02 and body in (e.get("body1"), e.get("body2")):
+        if (e.get("kind") in ("impact", "bead") and e["time"] > t_lost + 0.02
+                and body in (e.get("body1"), e.get("body2"))):
             other = e["body2"] if e.get("body1") == body else e["body1"]
             if not other.startswith(("gripper", "robot")) and not other.startswith(body):
                 return float(e["time"])
@@ -55,7 +56,8 @@ def placement_contact(episode, body: str = "pick") -> float | None:
     grasp = [t for t, stage, _ in stages if stage == "grasp"]
     t_grasp = grasp[0] if grasp else 0.0
     for e in episode.audio_events:
-        if e.get("kind") == "impact" and e["time"] > t_grasp + 0.5 and {e.get("body1"), e.get("body2")} >= {body, "table"}:
+        if (e.get("kind") == "impact" and e["time"] > t_grasp + 0.5
+                and {e.get("body1"), e.get("body2")} >= {body, "table"}):
             return float(e["time"])
     release = [t for t, stage, _ in stages if stage == "release" and t > t_grasp]
     return float(release[0]) if release else None
@@ -65,7 +67,7 @@ def mfcc_ok(audio: np.ndarray, sr: int) -> bool:
     """FINO-Net's front end (int16 samples as float, 20 MFCCs, hop 512) gives finite values."""
     import librosa
 
-    from .audio import to_int16
+    from .dsp import to_int16
 
     m = librosa.feature.mfcc(y=to_int16(audio).astype(np.float32), sr=sr, n_mfcc=20, hop_length=512)
     return bool(np.all(np.isfinite(m)))

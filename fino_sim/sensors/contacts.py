@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from .audio import load_materials
+from .materials import load_materials
 
 #: Curvature radius used for the Hertz pulse of geoms without one (box edges, mesh corners), m.
 EDGE_RADIUS_M = 0.005
@@ -295,7 +295,7 @@ class ContactLogger:
     def _impacts(self, cand, new, pair, t, app, order, starts, ends, approach, geom, pos) -> None:
         """Log candidate impacts in time order, enforcing the re-impact refractory time per pair."""
         jitter = self.rng.uniform(0.0, self.dt, size=len(cand))
-        for g, dtj in zip(cand, jitter):
+        for g, dtj in zip(cand, jitter, strict=True):
             k = int(pair[g])
             if not new[g] and t[g] - self._last_impact[k] <= self.apart_s:
                 continue

@@ -1,0 +1,232 @@
+"""The microphone as a stream: the sources of :mod:`fino_sim.sensors.synth` scheduled frame by frame.
+
+Every source is causal and computed in frames of :data:`~fino_sim.sensors.synth.FRAME` samples
+(5 ms at 16 kHz) on a fixed grid with its state carried (resonator states, IIR filter states, the
+room response's partitioned convolution, each sliding pair's surface profile and travelled
+distance), so the samples of each control step can be emitted as it ends and the concatenated
+blocks equal the offline signal (:func:`synthesize`) bit for bit. The dry sources go through the
+room (:func:`~fino_sim.sensors.dsp.room_ir`), the microphone gain, the background is added, and
+the microphone's band limits come last.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+from scipy import signal
+
+from .dsp import Convolver, Filter, db_to_gain, room_ir
+from .materials import load_materials
+from .synth import (
+    FRAME,
+    ROBOT_BLOCK,
+    AudioConfig,
+    Background,
+    ContactSound,
+    RobotSound,
+    RobotSoundLog,
+    child_rngs,
+    draw,
+)
+
+
+def _arrays(contact_log):
+    """A :class:`~fino_sim.sensors.contacts.ContactLogger`'s arrays, or the ``ContactLog`` given."""
+    return contact_log.to_arrays() if hasattr(contact_log, "to_arrays") else contact_log
+
+
+class AudioStream:
+    """Causal, block-wise synthesis: ``advance`` returns the samples of each control step as it goes.
+
+    ``AudioStream(rng, config)`` draws every per-episode quantity from ``rng`` up front.
+    ``advance(contact_log, robot_log, t_end)`` returns the float32 samples the microphone has
+    delivered since the previous call, covering [previous end, t_end - latency) (sample index =
+    round(t * fs)), from the logs as they stand at ``t_end`` (a live
+    :class:`~fino_sim.sensors.contacts.ContactLogger` or its arrays; a :class:`RobotSoundLog` or
+    None); it reads only entries with time < t_end. ``finish(t_end)`` returns ``(audio, events,
+    info)`` for the whole episode up to t_end; ``audio`` is the concatenation of every block
+    returned and the last ``latency`` samples.
+
+    Causality. The signal is computed in frames of :data:`FRAME` samples on a fixed grid; a frame is
+    computed entirely when the first of its samples is asked for. The contact logger reports a
+    contact one physics step late (it reads the state before ``mj_step``, and an impact found at
+    the first substep of a control step is dated up to one substep earlier), so the stream
+    delivers samples ``latency`` = ``FRAME + ceil(timestep*fs) + 1`` samples (7 ms at 2 ms
+    substeps) behind the simulation clock, like a real audio interface: every entry a frame needs
+    is then in the log when the frame is computed, whatever the block lengths, and every sound
+    sits at its physical time in the signal. The robot's sound is computed :data:`ROBOT_BLOCK`
+    frames (50 ms) at a time: a logged joint or finger speed applies from the first such block
+    start at or after its time and is reached ``robot_ramp_s`` later, linearly from the current
+    value (with a 20 Hz log: the interpolation of the logged speeds, one control step late).
+    """
+
+    def __init__(self, rng: np.random.Generator, config: Optional[AudioConfig] = None):
+        cfg = config or AudioConfig()
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"AudioStream: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        self.cfg, self.fs, self.frame = cfg, cfg.sample_rate, FRAME
+        fs = self.fs
+        # One child stream per component: a change in one source (e.g. more slides) leaves the others as they were.
+        r_ep, r_voice, r_imp, r_scrape, r_robot, r_room, r_bg = child_rngs(rng, 7)
+        self.ep = ep = {
+            "gain_db": draw(r_ep, cfg.gain_db_range), "rt60_s": draw(r_ep, cfg.rt60_range_s),
+            "drr_db": draw(r_ep, cfg.drr_db_range), "mic_distance_m": draw(r_ep, cfg.mic_distance_range_m),
+            "self_noise_dbfs": draw(r_ep, cfg.self_noise_dbfs_range),
+            "highpass_hz": draw(r_ep, cfg.highpass_hz_range), "lowpass_hz": draw(r_ep, cfg.lowpass_hz_range)}
+        self.contacts = ContactSound(cfg, FRAME, load_materials(), int(r_voice.integers(2 ** 63 - 1)),
+                                     int(r_scrape.integers(2 ** 63 - 1)), r_imp)
+        #: samples per robot block; a logged speed applies from the first block start at or after its time
+        self.block = ROBOT_BLOCK * FRAME
+        self.robot = RobotSound(r_robot, cfg, self.block)
+        self.room = Convolver(room_ir(r_room, fs, ep["rt60_s"], ep["drr_db"], ep["mic_distance_m"]), FRAME)
+        self.gain = db_to_gain(ep["gain_db"])
+        self.background = Background(r_bg, cfg, self.gain, db_to_gain(ep["self_noise_dbfs"]))
+        self.mic = Filter(np.vstack([signal.butter(2, ep["highpass_hz"], btype="highpass", fs=fs, output="sos"),
+                                     signal.butter(4, ep["lowpass_hz"], btype="lowpass", fs=fs, output="sos")]))
+        # state
+        self.latency: Optional[int] = None
+        self._slide_scan: tuple = (None, 0)
+        self.robot_buf = np.zeros(self.block)
+        self.frames: list[np.ndarray] = []
+        self.n_emitted = 0
+        self.n_clock = 0
+        self.logs = (None, None)
+        self.finished = False
+
+    # ---- public API ------------------------------------------------------------------------------
+    def advance(self, contact_log, robot_log: Optional[RobotSoundLog], t_end: float) -> np.ndarray:
+        if self.finished:
+            raise RuntimeError("AudioStream.advance: the stream is finished")
+        if not np.isfinite(t_end):
+            raise ValueError(f"AudioStream.advance: t_end must be finite, got {t_end!r}")
+        if self.latency is None:
+            log = _arrays(contact_log)
+            self.latency = self.frame + int(math.ceil(log.timestep * self.fs - 1e-6)) + 1
+        k_end = int(round(t_end * self.fs))
+        if k_end < self.n_clock:
+            raise ValueError(f"AudioStream.advance: t_end={t_end} is before the previous t_end "
+                             f"({self.n_clock / self.fs} s)")
+        self.n_clock = k_end
+        self.logs = (contact_log, robot_log)
+        return self._deliver(max(self.n_emitted, k_end - self.latency))
+
+    def _deliver(self, k: int) -> np.ndarray:
+        n_frames = -(-k // self.frame)
+        if n_frames > len(self.frames):
+            self._render(*self.logs, len(self.frames), n_frames)
+        return self._emit(k)
+
+    def finish(self, t_end: float):
+        if not (np.isfinite(t_end) and t_end > 0):
+            raise ValueError(f"AudioStream.finish: t_end must be > 0, got {t_end!r}")
+        n = int(round(t_end * self.fs))
+        if n > self.n_emitted:
+            if self.logs[0] is None:
+                raise ValueError("AudioStream.finish: no contact log was ever given (call advance first)")
+            self.advance(*self.logs, t_end)
+            self._deliver(n)  # the episode is over: every entry is in the log
+        elif n < self.n_emitted:
+            raise ValueError(f"AudioStream.finish: t_end={t_end} is before the samples already returned")
+        self.finished = True
+        mix = np.concatenate(self.frames)[:n] if self.frames else np.zeros(0)
+        audio = np.clip(mix, -1.0, 1.0).astype(np.float32)
+        events = self.contacts.final_events(n)
+        events += self.robot.events(self.logs[1], n)
+        events.sort(key=lambda e: (e["time"], e["kind"]))
+        clipped = int(np.count_nonzero(np.abs(mix) > 1.0))
+        rms = float(np.sqrt(np.mean(mix ** 2)))
+        log = _arrays(self.logs[0])
+        info = dict(self.ep, clipped_samples=clipped, clip_fraction=clipped / max(n, 1),
+                    peak_dbfs=float(20 * np.log10(max(float(np.abs(mix).max()), 1e-12))),
+                    rms_dbfs=float(20 * np.log10(max(rms, 1e-12))),
+                    n_impacts=int(np.count_nonzero(log.impact_time < t_end)),
+                    n_slides=int(np.count_nonzero(log.slide_time < t_end)), sample_rate=self.fs,
+                    stream_latency_s=(self.latency or 0) / self.fs)
+        return audio, events, info
+
+    # ---- frames ----------------------------------------------------------------------------------
+    def _emit(self, k_end: int) -> np.ndarray:
+        F, k0 = self.frame, self.n_emitted
+        self.n_emitted = k_end
+        if k_end == k0:
+            return np.zeros(0, np.float32)
+        j0, j1 = k0 // F, -(-k_end // F)
+        x = np.concatenate(self.frames[j0:j1])[k0 - j0 * F:k_end - j0 * F]
+        return np.clip(x, -1.0, 1.0).astype(np.float32)
+
+    def _render(self, contact_log, robot_log, j0: int, j1: int) -> None:
+        """Compute frames j0..j1-1 from the entries each of them is owed (and nothing later)."""
+        F, fs, B = self.frame, self.fs, self.block
+        log = _arrays(contact_log)
+        if self.contacts.hold is None:
+            self.contacts.bind(log)
+        k0, k1 = j0 * F, j1 * F
+        # impacts: rendered from sample floor(t*fs)
+        t_imp = log.impact_time
+        at = np.floor(t_imp * fs).astype(np.int64)
+        sel = np.flatnonzero((t_imp >= 0) & (at >= k0) & (at < k1))
+        sel = sel[np.lexsort((log.impact_impulse[sel], log.impact_body2[sel], log.impact_body1[sel], t_imp[sel]))]
+        imp_at = at[sel]
+        # slides: entries above the audible power, sample round(t*fs), in (time, pair) order
+        # the slide arrays only grow at the end (ContactLogger appends each flush): scan from the first
+        # entry not yet consumed when the same logger (or ContactLog) comes back
+        same = self._slide_scan[0] is contact_log and len(log.slide_time) >= self._slide_scan[1]
+        s0 = self._slide_scan[1] if same else 0
+        ts = log.slide_time[s0:]
+        s_at = np.round(ts * fs).astype(np.int64)
+        ssel = s0 + np.flatnonzero((s_at >= k0) & (s_at < k1) & (log.slide_force[s0:] * log.slide_speed[s0:]
+                                                                 >= self.cfg.min_slide_power_w))
+        later = np.flatnonzero(s_at >= k1)
+        self._slide_scan = (contact_log, s0 + (int(later[0]) if len(later) else len(ts)))
+        ts, s_at = log.slide_time, np.zeros(len(log.slide_time), np.int64)
+        s_at[ssel] = np.round(ts[ssel] * fs).astype(np.int64)
+        ssel = ssel[np.lexsort((log.slide_body2[ssel], log.slide_body1[ssel], ts[ssel]))]
+        sl_at = s_at[ssel]
+        # robot: each entry applies from the first block start at or after round(t*fs)
+        if robot_log is not None and len(robot_log):
+            rt, rq, rg = robot_log.to_arrays()
+            r_at = -(-np.round(rt * fs).astype(np.int64) // B) * B
+            rsel = np.flatnonzero((r_at >= k0) & (r_at < k1))
+            rob = (r_at[rsel], rq[rsel], rg[rsel])
+            if self.robot.n_joints is None:
+                self.robot.setup(rq.shape[1])
+        else:
+            rob = (np.zeros(0, np.int64), None, None)
+        for j in range(j0, j1):
+            a, b = j * F, (j + 1) * F
+            i0, i1 = np.searchsorted(imp_at, [a, b])
+            if i1 > i0:
+                self.contacts.impacts(log, sel[i0:i1], imp_at[i0:i1], a)
+            s0, s1 = np.searchsorted(sl_at, [a, b])
+            if s1 > s0:
+                self.contacts.slides(log, ssel[s0:s1], sl_at[s0:s1])
+            if a % B == 0:
+                r0, r1 = np.searchsorted(rob[0], [a, b])
+                self.robot_buf = self.robot.block_out(a, rob[1][r0:r1] if r1 > r0 else None,
+                                                      rob[2][r0:r1] if r1 > r0 else None)
+            dry = self.contacts.render_frame(a) + self.robot_buf[a % B:a % B + F]
+            self.frames.append(self._mix(a, dry))
+
+    def _mix(self, a: int, dry: np.ndarray) -> np.ndarray:
+        return self.mic(self.gain * self.room(dry) + self.background(a, self.frame))
+
+
+def synthesize(contact_log, robot_log: Optional[RobotSoundLog], duration_s: float, rng: np.random.Generator,
+               config: Optional[AudioConfig] = None, *, return_info: bool = False):
+    """Render an episode's microphone signal: an :class:`AudioStream` advanced once to ``duration_s``.
+
+    ``contact_log``: a :class:`~fino_sim.sensors.contacts.ContactLogger` or its ``to_arrays()``;
+    ``robot_log``: a :class:`RobotSoundLog` or None. Returns ``(audio, events)`` — float32 samples
+    in [-1, 1] covering [0, duration_s) on the simulation clock, and the time-sorted event dicts —
+    plus an info dict (levels drawn, RT60, clipped sample count) with ``return_info=True``.
+    The same rng streamed block by block gives the same samples.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"synthesize: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"synthesize: duration_s must be > 0, got {duration_s!r}")
+    stream = AudioStream(rng, config)
+    stream.advance(contact_log, robot_log, duration_s)
+    audio, events, info = stream.finish(duration_s)
+    return (audio, events, info) if return_info else (audio, events)

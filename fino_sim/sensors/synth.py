@@ -1,0 +1,601 @@
+"""The microphone's sound sources, synthesized from physics logs, frame by frame.
+
+Each source is driven by the logged simulation, never by the injected intent:
+
+* impacts: modal synthesis (van den Doel & Pai, FoleyAutomatic 2001; Traer et al., PyImpact 2019).
+  Every body that sounds gets a bank of damped sinusoids from its material table
+  (``assets/materials.json``), jittered per object (frequencies +-``freq_jitter``, gains, RT60s).
+  An impact drives both bodies with a half-sine force pulse of area J and Hertz width tau, so a
+  slow or soft contact (long tau) is dull and a fast hard one bright. A body's response is the
+  velocity change J/m (m = its mass, or the material's ``static_modal_mass_kg`` for bodies
+  welded to the world) times a radiation factor sqrt(size/5 cm) clipped to 0.3..1.5, times the
+  material's ``loudness_db``; ``click_db`` adds the pulse itself (rigid-body acceleration noise).
+* sliding: a 1/f^beta profile read along the travelled distance (a "phonograph needle"), scaled
+  by normal force and (v/v_ref)^exponent, through the same resonators. A sliding run is heard once
+  it has travelled ``min_slide_distance_m``, from the slide entries whose power reaches
+  ``min_slide_power_w``; its envelope is smoothed over ``scrape_smooth_s`` (no fades at run ends).
+* beads: every bead contact is an impact of material ``"bead"`` (short bright clicks) that also
+  rings the body it hits (cup vs table sound different through that body's modes).
+* robot: gear/motor whine per joint at frequency c_j·|qdot_j| (3 harmonics, tooth-mesh model) and a
+  broadband motor noise, both following joint speed; the gripper motor while its fingers move,
+  with a click when they start and stop.
+* background: room noise (pink from ~11 Hz), robot cooling fans, mains hum and microphone
+  self-noise. Noise levels are set by analytic scale factors (the RMS of each noise filter for
+  unit white noise), not by the signal's own RMS, so they do not depend on the episode's length.
+
+The room response, the microphone's gain and band limits, and the scheduling of log entries into
+frames are the stream's (:mod:`fino_sim.sensors.stream`). The default levels and what they
+measure are in ``docs/audio_calibration.md``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Optional
+
+import numpy as np
+
+from . import SAMPLE_RATE
+from .dsp import PINK_GAIN, PINK_SOS, ChunkedSource, Filter, SurfaceProfile, band_filter, db_to_gain
+from .materials import Material, pair_gain_db
+
+#: Internal frame (samples). Everything is computed frame by frame on a fixed grid, whatever the
+#: caller's block lengths, so the offline signal and any streamed one are the same numbers.
+FRAME = 80
+#: The robot's sound is computed this many frames at a time (800 samples = one 20 Hz control step).
+ROBOT_BLOCK = 10
+#: Bounding radius (m) of the body whose radiation factor is 1.
+RADIATION_REF_M = 0.05
+
+Range = tuple[float, float]
+
+
+@dataclass
+class AudioConfig:
+    """Synthesis settings; every ``*_range`` is drawn uniformly per episode from the rng.
+
+    Levels are dBFS (full scale 1.0 = int16 32767); ``docs/audio_calibration.md`` gives what each
+    default produces in the test scenes.
+    """
+
+    sample_rate: int = SAMPLE_RATE
+    level_dbfs: float = -14.0                 # impact peak of a 5 cm, 0 dB body after a 1 m/s velocity change
+    gain_db_range: Range = (-4.0, 4.0)        # microphone gain / automatic gain control
+    rt60_range_s: Range = (0.2, 0.7)          # tabletop labs
+    drr_db_range: Range = (3.0, 10.0)         # direct-to-reverberant ratio at ~0.5 m
+    mic_distance_range_m: Range = (0.4, 0.9)
+    room_noise_dbfs_range: Range = (-66.0, -56.0)
+    fan_noise_dbfs_range: Range = (-62.0, -52.0)
+    hum_dbfs_range: Range = (-80.0, -64.0)
+    self_noise_dbfs_range: Range = (-82.0, -74.0)
+    mains_hz: tuple = (50.0, 60.0)
+    whine_dbfs_range: Range = (-52.0, -42.0)  # RMS with every joint at whine_ref_speed
+    whine_ref_speed: float = 1.0              # rad/s
+    whine_hz_per_rad_s: Range = (250.0, 1200.0)
+    gripper_dbfs_range: Range = (-62.0, -52.0)  # RMS at gripper_ref_speed
+    gripper_ref_speed: float = 0.05           # finger speed (m/s or rad/s) at the reference level
+    gripper_hz_per_speed: Range = (3000.0, 8000.0)
+    highpass_hz_range: Range = (60.0, 120.0)
+    lowpass_hz_range: Range = (6500.0, 7600.0)
+    scrape_db: float = 15.0                   # scraping level offset over the materials' roughness_db
+    min_slide_power_w: float = 1e-3           # slides with mean normal force x speed below are silent
+    scrape_ref_speed: float = 0.1             # m/s
+    scrape_speed_exponent: float = 1.0        # level ~ 20*exponent*log10(v/v_ref) dB
+    scrape_dx_m: float = 2e-5                 # spatial step of the surface profile
+    freq_jitter: float = 0.1                  # +-10 % per object
+    gain_jitter_db: float = 2.0               # per mode per object
+    impact_jitter_db: float = 1.5             # per impact per body
+    max_ring_s: float = 1.0
+    min_slide_distance_m: float = 1e-3        # a sliding run is heard once it has travelled this far
+    scrape_smooth_s: float = 0.002            # time constant of the scrape's speed/force envelope
+    robot_ramp_s: float = 0.05                # joint/finger speeds reach each logged value this late
+
+    def __post_init__(self):
+        if int(self.sample_rate) < 8000:
+            raise ValueError(f"AudioConfig.sample_rate must be >= 8000 Hz, got {self.sample_rate!r}")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name.endswith("_range") or f.name.endswith("_range_s") or f.name.endswith("_range_m") \
+                    or f.name in ("whine_hz_per_rad_s", "gripper_hz_per_speed"):
+                if len(v) != 2 or not v[0] <= v[1]:
+                    raise ValueError(f"AudioConfig.{f.name} must be (low, high) with low <= high, got {v!r}")
+        positive = ("min_slide_power_w", "whine_ref_speed", "gripper_ref_speed", "scrape_ref_speed",
+                    "scrape_dx_m", "max_ring_s", "scrape_smooth_s", "robot_ramp_s")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"AudioConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.rt60_range_s[0] <= 0:
+            raise ValueError(f"AudioConfig.rt60_range_s must be > 0, got {self.rt60_range_s!r}")
+        if not self.lowpass_hz_range[1] < 0.5 * self.sample_rate:
+            raise ValueError(f"AudioConfig.lowpass_hz_range {self.lowpass_hz_range} must stay below "
+                             f"Nyquist ({0.5 * self.sample_rate} Hz)")
+        if not self.mains_hz or min(self.mains_hz) <= 0:
+            raise ValueError(f"AudioConfig.mains_hz must list mains frequencies > 0, got {self.mains_hz!r}")
+        if not 0 <= self.freq_jitter < 0.5:
+            raise ValueError(f"AudioConfig.freq_jitter must be in [0, 0.5), got {self.freq_jitter!r}")
+
+
+def draw(rng: np.random.Generator, r: Range) -> float:
+    """One value drawn uniformly from the range ``r``."""
+    return float(rng.uniform(r[0], r[1]))
+
+
+def child_rngs(rng: np.random.Generator, n: int) -> list[np.random.Generator]:
+    """``n`` independent generators seeded from ``rng``."""
+    return [np.random.default_rng(s) for s in rng.integers(0, 2 ** 63 - 1, size=n)]
+
+
+class RobotSoundLog:
+    """Per control step: time (s, sim clock), joint velocities of the working arm (rad/s), gripper.
+
+    ``gripper`` is the finger joint velocity (scalar or vector, any sign; magnitudes are summed),
+    e.g. ``data.qvel[gripper_dof_ids]``. The gripper sound follows the fingers' actual motion.
+    """
+
+    def __init__(self):
+        self._t: list[float] = []
+        self._q: list[np.ndarray] = []
+        self._g: list[float] = []
+
+    def append(self, t: float, qvel, gripper=0.0) -> None:
+        q = np.abs(np.asarray(qvel, np.float64).ravel())
+        if self._q and q.shape != self._q[0].shape:
+            raise ValueError(f"RobotSoundLog.append: qvel has {q.size} joints, earlier steps had {self._q[0].size}")
+        if self._t and t < self._t[-1]:
+            raise ValueError(f"RobotSoundLog.append: time {t} is before the previous step {self._t[-1]}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError(f"RobotSoundLog.append: qvel at t={t} is not finite: {q}")
+        self._t.append(float(t))
+        self._q.append(q)
+        self._g.append(float(np.abs(np.asarray(gripper, np.float64)).sum()))
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def to_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self._t:
+            return np.zeros(0), np.zeros((0, 0)), np.zeros(0)
+        return np.asarray(self._t), np.stack(self._q), np.asarray(self._g)
+
+
+# ---------------------------------------------------------------------------------------------
+# Contacts: modal voices excited by impacts and slides
+# ---------------------------------------------------------------------------------------------
+def hertz_tau(log, mats: dict[str, Material], i: np.ndarray) -> np.ndarray:
+    """Hertz contact duration (s) of impacts ``i`` of the contact log, clipped to 20 us..5 ms."""
+    body_comp = np.array([mats[m].hertz_compliance if m else np.nan for m in log.body_materials])
+    estar = 1.0 / (body_comp[log.impact_body1[i]] + body_comp[log.impact_body2[i]])
+    v = np.maximum(log.impact_speed[i], 1e-3)
+    tau = 2.87 * (log.impact_mass[i] ** 2 / (log.impact_radius[i] * estar ** 2 * v)) ** 0.2
+    return np.clip(tau, 2e-5, 5e-3)
+
+
+def half_sine_areas(t0: np.ndarray, tau: np.ndarray, fs: int, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per impact: first sample index and the pulse area falling in each of ``p`` samples (rows sum to 1)."""
+    start = np.floor(t0 * fs).astype(np.int64)
+    edges = (start[:, None] + np.arange(p + 1)[None, :]) / fs
+    u = np.clip((edges - t0[:, None]) / tau[:, None], 0.0, 1.0)
+    cum = 0.5 * (1.0 - np.cos(np.pi * u))
+    return start, np.diff(cum, axis=1)
+
+
+class ModalVoice:
+    """A jittered mode bank as complex one-pole resonators: h[n] = Im(sum_i c_i p_i^n) + click*delta[n].
+
+    Per frame the response inside the frame is the frame's excitation convolved with h[:frame];
+    what rings on past the frame is carried as the resonators' complex state ``z``.
+    """
+
+    def __init__(self, mat: Material, scale: float, cfg: AudioConfig, rng: np.random.Generator, frame: int):
+        fs = cfg.sample_rate
+        modes = np.asarray(mat.modes)
+        k = len(modes)
+        f = modes[:, 0] * scale * rng.uniform(1 - cfg.freq_jitter, 1 + cfg.freq_jitter, k)
+        g = db_to_gain(modes[:, 1] + rng.normal(0.0, cfg.gain_jitter_db, k))
+        rt = modes[:, 2] * np.exp(rng.normal(0.0, 0.15, k))
+        keep = f < 0.45 * fs
+        f, g, rt = f[keep], g[keep], np.minimum(rt[keep], cfg.max_ring_s)
+        d = math.log(1000.0) / rt
+        if len(f):  # normalized to a unit peak, as the sum rings over its longest mode
+            t = np.arange(int(math.ceil(rt.max() * fs)) + 1) / fs
+            h = (g[:, None] * np.exp(-d[:, None] * t) * np.sin(2 * np.pi * f[:, None] * t)).sum(0)
+            g = g / np.abs(h).max()
+        self.c = g.astype(complex)
+        self.p = np.exp(-d / fs + 2j * np.pi * f / fs)
+        n = np.arange(frame)
+        pn = self.p[:, None] ** n[None, :]
+        h = (self.c[:, None] * pn).imag.sum(0)
+        h[0] += db_to_gain(mat.click_db)  # the pulse itself: rigid-body acceleration noise
+        self.h = h
+        self.G = self.c[:, None] * pn * self.p[:, None]
+        self.Q = np.ascontiguousarray(pn[:, ::-1].T)
+        self.p_frame = self.p ** frame
+        self.z = np.zeros(len(self.p), complex)
+        self.live = False
+
+    def frame(self, x: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        """The voice's output over one frame of excitation ``x`` (None: no excitation)."""
+        if x is None:
+            if not self.live:
+                return None
+            y = (self.z @ self.G).imag
+            self.z = self.z * self.p_frame
+        else:
+            y = np.convolve(x, self.h)[:len(x)] + (self.z @ self.G).imag
+            self.z = self.z * self.p_frame + x @ self.Q
+        # below -180 dBFS: stop (the decision is taken on the frame grid, like everything else)
+        self.live = bool(np.abs(self.c * self.z).max(initial=0.0) > 1e-9)
+        if not self.live:
+            self.z[:] = 0.0
+        return y
+
+
+class SlidingPair:
+    """A sliding body pair: its runs (for the event log), smoothed speed/force and its surface profile."""
+
+    def __init__(self, b1: int, b2: int, ma: Material, mb: Material, cfg: AudioConfig, rng: np.random.Generator):
+        self.b1, self.b2, self.ma, self.mb = b1, b2, ma, mb
+        self.rough = db_to_gain(cfg.scrape_db + 0.5 * (ma.roughness_db + mb.roughness_db))
+        self.profile = SurfaceProfile(rng, 0.5 * (ma.roughness_beta + mb.roughness_beta))
+        self.sched: list[tuple[int, float, float]] = []   # (sample, speed, force) targets
+        self.held = (-(1 << 62), 0.0, 0.0)
+        self.zi = np.zeros((2, 1, 2))
+        self.xsum = 0.0
+        self.live = False
+        self.run: Optional[dict] = None
+
+
+class ContactSound:
+    """Impacts and sliding contacts rung through each body's modal voice, one frame at a time.
+
+    The stream hands over the log entries each frame is owed (:meth:`impacts`, :meth:`slides`),
+    then asks for the frame (:meth:`render_frame`). Voices are seeded by body, so a body sounds
+    the same whatever else happens first; ``rng`` draws the per-impact level jitter.
+    """
+
+    def __init__(self, cfg: AudioConfig, frame: int, mats: dict[str, Material], voice_seed: int,
+                 scrape_seed: int, rng: np.random.Generator):
+        self.cfg, self.fs, self.frame = cfg, cfg.sample_rate, frame
+        self.mats, self.voice_seed, self.scrape_seed, self.r_imp = mats, voice_seed, scrape_seed, rng
+        self.voices: list[ModalVoice] = []
+        self.body_voice: dict[int, int] = {}
+        self.excited: list[bool] = []
+        self.body_amp: dict[int, float] = {}
+        self._shared: dict[tuple[str, int], int] = {}
+        # per voice: excitation from the current frame on, long enough for a 5 ms pulse starting in it
+        self.exc = np.zeros((0, 2 * frame + int(math.ceil(5e-3 * self.fs)) + 4))
+        self.pairs: dict[tuple[int, int], SlidingPair] = {}
+        self.pair_gain: dict[tuple, float] = {}
+        self.events: list[dict[str, Any]] = []
+        self.hold: Optional[int] = None
+        self.names: list[str] = []
+
+    def bind(self, log) -> None:
+        """Take the contact log's timestep and body names (once, from the first log seen)."""
+        self.hold = int(round(2.5 * log.timestep * self.fs))
+        a = math.exp(-1.0 / (self.cfg.scrape_smooth_s * self.fs))  # one-pole smoothing
+        self.smooth = Filter(np.array([[1.0 - a, 0.0, 0.0, 1.0, -a, 0.0]]))
+        self.names = list(log.body_names)
+
+    def voice_of(self, log, b: int) -> int:
+        if b in self.body_voice:
+            return self.body_voice[b]
+        name = log.body_materials[b]
+        if name is None:
+            raise ValueError(f"contact log: body {b} ({log.body_names[b]}) has an event but no material")
+        mat, cfg = self.mats[name], self.cfg
+        mass = float(log.body_mass[b])
+        static = not np.isfinite(mass)
+        m = mat.static_modal_mass_kg if static else max(mass, 1e-4)
+        size = float(log.body_size[b])
+        rad = 1.0 if static else float(np.clip(math.sqrt(max(size, 1e-4) / RADIATION_REF_M), 0.3, 1.5))
+        self.body_amp[b] = db_to_gain(cfg.level_dbfs + mat.loudness_db) * rad / m
+        # seeded by body (and shared variant): a body sounds the same whatever else happens first
+        rng = np.random.default_rng([self.voice_seed, b])
+        if mat.voices > 0:
+            key = (name, int(rng.integers(mat.voices)))
+            if key not in self._shared:
+                vr = np.random.default_rng([self.voice_seed, 1 << 30, sorted(self.mats).index(name), key[1]])
+                self._shared[key] = self._new_voice(ModalVoice(mat, 1.0, cfg, vr, self.frame))
+            self.body_voice[b] = self._shared[key]
+        else:
+            scale = float(np.clip((mat.ref_size_m / max(size, 1e-4)) ** mat.size_exponent, 0.5, 2.0))
+            self.body_voice[b] = self._new_voice(ModalVoice(mat, scale, cfg, rng, self.frame))
+        return self.body_voice[b]
+
+    def _new_voice(self, v: ModalVoice) -> int:
+        self.voices.append(v)
+        self.exc = np.vstack([self.exc, np.zeros((1, self.exc.shape[1]))])
+        self.excited.append(False)
+        return len(self.voices) - 1
+
+    def impacts(self, log, idx: np.ndarray, at: np.ndarray, base: int) -> None:
+        """Add the pulses of impacts ``idx`` (first samples ``at``) to the excitation of the frame at ``base``."""
+        fs, F = self.fs, self.frame
+        tau = hertz_tau(log, self.mats, idx)
+        start, areas = half_sine_areas(log.impact_time[idx], tau, fs, self.exc.shape[1] - 2 * F)
+        jit = db_to_gain(self.r_imp.normal(0.0, self.cfg.impact_jitter_db, (len(idx), 2)))
+        for j, i in enumerate(idx):
+            b1, b2 = int(log.impact_body1[i]), int(log.impact_body2[i])
+            m1, m2 = log.body_materials[b1], log.body_materials[b2]
+            if (m1, m2) not in self.pair_gain:
+                self.pair_gain[m1, m2] = db_to_gain(pair_gain_db(m1, m2))
+            pulse = areas[j] * (log.impact_impulse[i] * self.pair_gain[m1, m2])
+            off = int(at[j]) - base
+            for side, b in enumerate((b1, b2)):
+                v = self.voice_of(log, b)
+                self.exc[v, off:off + len(pulse)] += pulse * (jit[j, side] * self.body_amp[b])
+                self.excited[v] = True
+            self.events.append({
+                "time": float(log.impact_time[i]), "kind": "bead" if "bead" in (m1, m2) else "impact",
+                "body1": log.body_names[b1], "body2": log.body_names[b2],
+                "material1": m1, "material2": m2, "impulse": float(log.impact_impulse[i]),
+                "speed": float(log.impact_speed[i]), "pulse_ms": float(tau[j] * 1e3), "_at": int(at[j])})
+
+    def slides(self, log, idx: np.ndarray, at: np.ndarray) -> None:
+        """Runs of audible slide entries per pair (a gap over 2.5 substeps ends a run); a run sounds
+        once it has travelled ``min_slide_distance_m``."""
+        dt, cfg = float(log.timestep), self.cfg
+        for i, k in zip(idx, at, strict=True):
+            b1, b2 = int(log.slide_body1[i]), int(log.slide_body2[i])
+            pair = self.pairs.get((b1, b2))
+            if pair is None:
+                ma, mb = self.mats[log.body_materials[b1]], self.mats[log.body_materials[b2]]
+                self.voice_of(log, b1), self.voice_of(log, b2)
+                pair = self.pairs[b1, b2] = SlidingPair(b1, b2, ma, mb, cfg,
+                                                        np.random.default_rng([self.scrape_seed, b1, b2]))
+            t, f, v = float(log.slide_time[i]), float(log.slide_force[i]), float(log.slide_speed[i])
+            run = pair.run
+            if run is not None and t - run["last"] > 2.5 * dt:
+                self.close_run(pair, self.events)
+                run = None
+            if run is None:
+                run = pair.run = {"time": t, "last": t, "dt": dt, "n": 0, "dist": 0.0, "imp": 0.0,
+                                  "sum_f": 0.0, "sum_v": 0.0, "heard": False}
+            run["last"] = t
+            run["n"] += 1
+            run["dist"] += v * dt
+            run["imp"] += f * dt
+            run["sum_f"] += f
+            run["sum_v"] += v
+            run["heard"] = run["heard"] or run["dist"] >= cfg.min_slide_distance_m
+            pair.sched.append((int(k), v, f) if run["heard"] else (int(k), 0.0, 0.0))
+            pair.live = True
+
+    def close_run(self, pair: SlidingPair, events: list) -> None:
+        """End the pair's current run; a run that was heard becomes a ``slide`` event in ``events``."""
+        run, pair.run = pair.run, None
+        if run is None or not run["heard"]:
+            return
+        events.append({
+            "time": run["time"], "end": run["last"] + run["dt"], "kind": "slide",
+            "body1": self.names[pair.b1], "body2": self.names[pair.b2],
+            "material1": pair.ma.name, "material2": pair.mb.name, "impulse": run["imp"],
+            "distance_m": run["dist"], "mean_force_n": run["sum_f"] / run["n"], "mean_speed": run["sum_v"] / run["n"]})
+
+    def final_events(self, n: int) -> list[dict[str, Any]]:
+        """The impact and slide events of the first ``n`` samples, every open run closed."""
+        events = [{k: v for k, v in e.items() if k != "_at"} for e in self.events if e.get("_at", -1) < n]
+        for pair in self.pairs.values():
+            self.close_run(pair, events)
+        return events
+
+    def _scrape_frame(self, pair: SlidingPair, a: int) -> Optional[np.ndarray]:
+        """Excitation of one pair over the frame at ``a``: smoothed (speed, force) targets held
+        2.5 substeps after each entry, the profile read along the travelled distance."""
+        F, fs, cfg = self.frame, self.fs, self.cfg
+        n = np.arange(a, a + F)
+        m = 0
+        while m < len(pair.sched) and pair.sched[m][0] < a + F:
+            m += 1
+        pts, pair.sched = [pair.held] + pair.sched[:m], pair.sched[m:]
+        pair.held = pts[-1]
+        if len(pts) == 1:
+            k0, v0, f0 = pts[0]
+            if a - k0 >= self.hold:  # nothing to hold: only the smoothing's tail
+                if not pair.zi.any():
+                    pair.live = bool(pair.sched)
+                    return None
+                target = np.zeros((2, F))
+            elif a + F - k0 <= self.hold:
+                target = np.repeat(np.array([[v0], [f0]]), F, axis=1)
+            else:
+                target = np.array([[v0], [f0]]) * (n - k0 < self.hold)
+        else:
+            at = np.array([p[0] for p in pts])
+            vf = np.array([[p[1] for p in pts], [p[2] for p in pts]])
+            k = np.searchsorted(at, n, side="right") - 1
+            target = vf[:, k] * (n - at[k] < self.hold)
+        if not pair.zi.any() and not target.any():  # a run not heard (yet)
+            pair.live = bool(pair.sched)
+            return None
+        sm = self.smooth(target, pair.zi)
+        if not target[:, -1].any() and np.abs(pair.zi).max() < 1e-12:
+            pair.zi[:] = 0.0
+        v, f = np.maximum(sm[0], 0.0), np.maximum(sm[1], 0.0)
+        xs = np.cumsum(np.concatenate([[pair.xsum], v]))[1:]
+        pair.xsum = float(xs[-1])
+        prof = pair.profile.at(xs / (fs * cfg.scrape_dx_m))
+        return pair.rough * f * (v / cfg.scrape_ref_speed) ** cfg.scrape_speed_exponent * prof / fs
+
+    def render_frame(self, a: int) -> np.ndarray:
+        """Every voice's output over the frame starting at sample ``a`` (dry: before the room)."""
+        F = self.frame
+        for pair in self.pairs.values():
+            if pair.live:
+                e = self._scrape_frame(pair, a)
+                if e is not None:
+                    for b in (pair.b1, pair.b2):
+                        v = self.body_voice[b]
+                        self.exc[v, :F] += e * self.body_amp[b]
+                        self.excited[v] = True
+        out = np.zeros(F)
+        for v, voice in enumerate(self.voices):
+            if self.excited[v]:
+                out += voice.frame(self.exc[v, :F])
+                self.excited[v] = self.exc[v, F:].any()
+            elif voice.live:
+                out += voice.frame(None)
+        if len(self.voices):
+            self.exc[:, :-F] = self.exc[:, F:]
+            self.exc[:, -F:] = 0.0
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Robot: joint whine, motor noise, gripper motor
+# ---------------------------------------------------------------------------------------------
+def _segments(t: np.ndarray, active: np.ndarray, dt: float) -> list[tuple[float, float, np.ndarray]]:
+    """(start, end, indices) of each run of consecutive ``active`` entries."""
+    idx = np.flatnonzero(active)
+    if len(idx) == 0:
+        return []
+    brk = np.flatnonzero(np.diff(idx) > 1)
+    starts, ends = np.r_[idx[0], idx[brk + 1]], np.r_[idx[brk], idx[-1]]
+    return [(float(t[s]), float(t[e] + dt), np.arange(s, e + 1)) for s, e in zip(starts, ends, strict=True)]
+
+
+class RobotSound:
+    """The arm's gear whine and motor noise and the gripper's motor, from the logged speeds.
+
+    Computed ``block`` samples at a time (:meth:`block_out`): a logged joint or finger speed
+    applies from the block it is handed to and is reached ``robot_ramp_s`` later, linearly from
+    the current value. Every per-episode quantity is drawn from ``rng`` up front; the joint
+    count is known at the first log entry (:meth:`setup`).
+    """
+
+    def __init__(self, rng: np.random.Generator, cfg: AudioConfig, block: int):
+        self.cfg, self.fs, self.block = cfg, cfg.sample_rate, block
+        fs = self.fs
+        self.whine_db, self.grip_db = draw(rng, cfg.whine_dbfs_range), draw(rng, cfg.gripper_dbfs_range)
+        self.c_grip = draw(rng, cfg.gripper_hz_per_speed)
+        self.harm = np.array([1.0, 0.5, 0.3]) * rng.uniform(0.7, 1.3, 3)
+        self.motor = band_filter(draw(rng, (300.0, 800.0)), draw(rng, (2500.0, 5000.0)), fs)
+        self.grip_noise = band_filter(800.0, 4000.0, fs)
+        n_click = int(0.006 * fs)
+        click = band_filter(1500.0, 6000.0, fs)(rng.standard_normal(n_click))
+        self.click = (click / max(float(np.sqrt(np.mean(click ** 2))), 1e-12)
+                      * np.exp(-np.arange(n_click) / (0.0015 * fs)))
+        self.r_joint, self.r_motor, self.r_grip = child_rngs(rng, 3)
+        self.noise = ChunkedSource(lambda a, n: np.stack([self.motor(self.r_motor.standard_normal(n)),
+                                                          self.grip_noise(self.r_grip.standard_normal(n))]))
+        self.pending = np.zeros(block + n_click)   # clicks running past the current block
+        self.n_joints: Optional[int] = None
+
+    def setup(self, n_joints: int) -> None:
+        cfg = self.cfg
+        self.n_joints = n_joints
+        self.c_joint = self.r_joint.uniform(*cfg.whine_hz_per_rad_s, n_joints)
+        w = self.r_joint.uniform(0.3, 1.0, n_joints)
+        self.phase0 = self.r_joint.uniform(0, 2 * np.pi, n_joints)
+        amp = db_to_gain(self.whine_db) * math.sqrt(2.0) / math.sqrt(float((w ** 2).sum() * (self.harm ** 2).sum()))
+        self.whine_amp = amp * w
+        self.whine_k = (2 * np.pi / self.fs) * self.c_joint[:, None]
+        self.harm_n = np.arange(1.0, len(self.harm) + 1)[:, None, None]
+        self.harm_c = self.harm_n * self.c_joint[None, :, None]
+        self.harm_pow = float((self.harm ** 2).sum()) / 2.0
+        self.grip_amp = db_to_gain(self.grip_db) * math.sqrt(2.0)
+        # speeds (joints, then fingers) ramp linearly from s0 at sample n0 to target over robot_ramp_s
+        self.s0, self.target, self.n0 = np.zeros(n_joints + 1), np.zeros(n_joints + 1), 0
+        self.ramp = max(int(round(cfg.robot_ramp_s * self.fs)), 1)
+        self.phase_sum = np.zeros(n_joints + 1)
+        self.grip_on = False
+
+    def _speeds(self, n: np.ndarray) -> np.ndarray:
+        r = np.minimum((n - self.n0) / self.ramp, 1.0)
+        return self.s0[:, None] + (self.target - self.s0)[:, None] * r[None, :]
+
+    def block_out(self, a: int, q: Optional[np.ndarray], g: Optional[np.ndarray]) -> np.ndarray:
+        """The block starting at sample ``a``; ``q``, ``g``: the joint and finger speeds logged for it."""
+        size, fs, cfg = self.block, self.fs, self.cfg
+        pending = self.pending
+        if self.n_joints is not None and q is not None:
+            self.s0 = self._speeds(np.array([a]))[:, 0]
+            grip = g[-1] if g[-1] > 0.1 * cfg.gripper_ref_speed else 0.0
+            self.target, self.n0 = np.append(q[-1], grip), a
+            for gk in g:
+                on = bool(gk > 0.1 * cfg.gripper_ref_speed)
+                if on != self.grip_on:  # the gripper motor starts or stops: a click
+                    pending[:len(self.click)] += self.click * (self.grip_amp * 2.0)
+                    self.grip_on = on
+        out = pending[:size].copy()
+        pending[:-size] = pending[size:]
+        pending[-size:] = 0.0
+        if self.n_joints is None:
+            return out
+        if not (self.s0.any() or self.target.any()):
+            return out  # standing still: silent (and the phases stay put)
+        s = self._speeds(np.arange(a, a + size))
+        cs = np.cumsum(np.concatenate([self.phase_sum[:, None], s], axis=1), axis=1)[:, 1:]
+        self.phase_sum = cs[:, -1].copy()
+        noise = self.noise(a, size)
+        if self.s0[:-1].any() or self.target[:-1].any():
+            sj = s[:-1]
+            env = self.whine_amp[:, None] * np.minimum(sj / cfg.whine_ref_speed, 3.0) ** 0.8
+            phase = self.whine_k * cs[:-1] + self.phase0[:, None]
+            # harmonics above the band are dropped where they are
+            part = np.sin(self.harm_n * phase[None])
+            if self.harm_c.max() * sj.max() >= 0.45 * fs:
+                part *= self.harm_c * sj[None] < 0.45 * fs
+            out += (env * np.einsum("h,hjf->jf", self.harm, part)).sum(0)
+            # broadband motor noise 6 dB under the whine's RMS
+            out += 0.5 * np.sqrt((env ** 2).sum(0) * self.harm_pow) * noise[0]
+        if self.s0[-1] or self.target[-1]:
+            env_g = self.grip_amp * np.minimum(s[-1] / cfg.gripper_ref_speed, 3.0) ** 0.8
+            phase_g = (2 * np.pi * self.c_grip / fs) * cs[-1]
+            out += env_g * (np.sin(phase_g) + 0.4 * np.sin(2 * phase_g) + 0.3 * noise[1])
+        return out
+
+    def events(self, robot_log: Optional[RobotSoundLog], n: int) -> list[dict[str, Any]]:
+        """``robot`` (arm moving) and ``gripper`` (fingers moving) events of the first ``n`` samples."""
+        if robot_log is None or len(robot_log) == 0:
+            return []
+        t, q, g = robot_log.to_arrays()
+        keep = np.round(t * self.fs) < n
+        t, q, g = t[keep], q[keep], g[keep]
+        if len(t) == 0:
+            return []
+        dt_ctrl = float(np.median(np.diff(t))) if len(t) > 1 else 0.05
+        speed = np.sqrt((q ** 2).sum(1))
+        events = [{"time": t0, "end": t1, "kind": "robot", "peak_speed": float(speed[ix].max())}
+                  for t0, t1, ix in _segments(t, speed > 0.05, dt_ctrl)]
+        events += [{"time": t0, "end": t1, "kind": "gripper", "peak_speed": float(g[ix].max())}
+                   for t0, t1, ix in _segments(t, g > 0.1 * self.cfg.gripper_ref_speed, dt_ctrl)]
+        return events
+
+
+# ---------------------------------------------------------------------------------------------
+# Background: room noise, fans, mains hum, microphone self-noise
+# ---------------------------------------------------------------------------------------------
+class Background:
+    """Room noise (pink), the robot's cooling fans and mains hum, through the microphone gain
+    ``gain``, plus the microphone's self-noise (amplitude ``self_noise``). Reads no log."""
+
+    def __init__(self, rng: np.random.Generator, cfg: AudioConfig, gain: float, self_noise: float):
+        self.fs, self.gain, self.self_noise = cfg.sample_rate, gain, self_noise
+        fs = self.fs
+        self.r_room_noise, self.r_fan, self.r_self = child_rngs(rng, 3)
+        self.pink = Filter(PINK_SOS, db_to_gain(draw(rng, cfg.room_noise_dbfs_range)) / PINK_GAIN)
+        self.fan = band_filter(80.0, draw(rng, (1500.0, 3000.0)), fs)
+        self.blade, self.blade_phase = draw(rng, (80.0, 250.0)), rng.uniform(0, 6.3)
+        # the fan's band noise (unit RMS) plus its blade tones: RMS^2 = 1 + 0.3^2/2 + 0.15^2/2
+        self.fan_scale = db_to_gain(draw(rng, cfg.fan_noise_dbfs_range)) / math.sqrt(1.0 + 0.045 + 0.01125)
+        mains = float(rng.choice(np.asarray(cfg.mains_hz, np.float64)))
+        self.hum_f = mains * np.arange(1, 6)
+        self.hum_a = rng.uniform(0.2, 1.0, 5) / np.arange(1, 6)
+        self.hum_phase = rng.uniform(0, 6.3, 5)
+        self.hum_a *= db_to_gain(draw(rng, cfg.hum_dbfs_range)) / math.sqrt(float((self.hum_a ** 2).sum()) / 2.0)
+        self.source = ChunkedSource(self._generate)
+
+    def __call__(self, a: int, n: int) -> np.ndarray:
+        """Samples ``a .. a + n`` (calls in order)."""
+        return self.source(a, n)
+
+    def _generate(self, a: int, n: int) -> np.ndarray:
+        t = np.arange(a, a + n) / self.fs
+        bg = self.pink(self.r_room_noise.standard_normal(n))
+        bg += self.fan_scale * (self.fan(self.r_fan.standard_normal(n))
+                                + 0.3 * np.sin(2 * np.pi * self.blade * t + self.blade_phase)
+                                + 0.15 * np.sin(4 * np.pi * self.blade * t))
+        bg += self.hum_a @ np.sin(2 * np.pi * self.hum_f[:, None] * t[None, :] + self.hum_phase[:, None])
+        return self.gain * bg + self.self_noise * self.r_self.standard_normal(n)
