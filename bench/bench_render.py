@@ -18,7 +18,8 @@ import mujoco
 import numpy as np
 
 from fino_sim.config import CROP_BOX
-from fino_sim.sensors.camera import RGBDCamera, decimate_visual_meshes
+from fino_sim.envs.meshes import decimate_visual_meshes
+from fino_sim.sensors.camera import RGBDCamera
 
 
 def raw_scene():

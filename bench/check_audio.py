@@ -1,4 +1,4 @@
-"""Audio acceptance figures (issue 3), run by hand:  python bench/check_audio.py --seeds 20 --robot Panda
+"""Audio figures of the envs, run by hand:  python bench/check_audio.py --seeds 20 --robot Panda
 
 Prints: drop-onset alignment, failure-vs-twin loudness per mode, gentle placement vs drop,
 MFCC/clipping checks, and the cost of contact logging and synthesis measured in this run.
@@ -10,9 +10,10 @@ import time
 
 import numpy as np
 
-import fino_sim
+import fino_sim  # noqa: F401  (EGL before MuJoCo)
 from fino_sim import FailureSpec, run_episode
 from fino_sim.rollout import make_env
+from fino_sim.sensors import SAMPLE_RATE
 from fino_sim.sensors import audio_checks as ac
 
 
@@ -24,7 +25,7 @@ def main():
     ap.add_argument("--spill-seeds", type=int, default=None, help="seeds for spill (pour is slow; default --seeds)")
     a = ap.parse_args()
     opts = dict(robot=a.robot, render=False)
-    sr = 16000
+    sr = SAMPLE_RATE
     modes = a.modes.split(",")
     memo = {}
 
@@ -50,8 +51,8 @@ def main():
         print(f"drop onset alignment (place, {a.robot}): {sum(ok)}/{len(ok)} within 20 ms; "
               f"errors ms: {[None if e is None else round(1000 * e, 1) for e in errs]}")
     if gentle:
-        print(f"drop vs gentle placement of the same cube (100 ms after contact): median {np.median(gentle):.1f} dB louder, "
-              f"{sum(g >= 10 for g in gentle)}/{len(gentle)} >= 10 dB")
+        print(f"drop vs gentle placement of the same cube (100 ms after contact): "
+              f"median {np.median(gentle):.1f} dB louder, {sum(g >= 10 for g in gentle)}/{len(gentle)} >= 10 dB")
 
     for mode in modes:
         task = ac.TWIN_MODES[mode]
@@ -89,7 +90,8 @@ def main():
     # the env synthesizes as it steps (AudioStream), so the difference holds logging and streamed synthesis
     audio_ms = per_step[True] - per_step[False]
     print(f"push episode ({a.robot}, {n} control steps, one run): {per_step[False]:.1f} ms/step without audio, "
-          f"{per_step[True]:.1f} with; contact + robot logging + streamed synthesis ~{audio_ms:.2f} ms per control step; "
+          f"{per_step[True]:.1f} with; contact + robot logging + streamed synthesis ~{audio_ms:.2f} ms "
+          f"per control step; "
           f"offline synthesis of the same logs {synth_s * 1000 / env.time:.1f} ms per episode second "
           f"({synth_s:.2f} s for {env.time:.1f} s)")
 

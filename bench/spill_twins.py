@@ -1,4 +1,4 @@
-"""Why a spill is (or is not) 10 dB louder than its clean twin (issue 3, acceptance 2), run by hand:
+"""Why a spill is (or is not) 10 dB louder than its clean twin, run by hand:
 
     python bench/spill_twins.py --seeds $(seq 0 19) --robot Panda
 
@@ -20,10 +20,10 @@ import numpy as np
 import fino_sim  # noqa: F401  (EGL before MuJoCo)
 from fino_sim import FailureSpec, run_episode
 from fino_sim.rollout import make_env
+from fino_sim.sensors import SAMPLE_RATE as SR
 from fino_sim.sensors import audio_checks as ac
 from fino_sim.sensors.audio import AudioConfig, synthesize
 
-SR = 16000
 WINDOW_S = 0.3
 ARM_MUTED = AudioConfig(whine_dbfs_range=(-300.0, -300.0))  # the arm's whine and broadband motor noise scale with it
 
@@ -84,7 +84,8 @@ def main():
         t = float(ep.onset)
         db_ep, db_twin = ac.window_db(ep.audio, SR, t, WINDOW_S), ac.window_db(twin.audio, SR, t, WINDOW_S)
         gaps.append(db_ep - db_twin)
-        print(f"seed {s}: onset {t:.2f} s; spill {db_ep:.1f} dBFS, twin {db_twin:.1f} dBFS, gap {db_ep - db_twin:.1f} dB; "
+        print(f"seed {s}: onset {t:.2f} s; spill {db_ep:.1f} dBFS, twin {db_twin:.1f} dBFS, "
+              f"gap {db_ep - db_twin:.1f} dB; "
               f"stage then: spill '{stage_at(ep, t)}', twin '{stage_at(twin, t)}'; arm speed (sum of joints) "
               f"spill {arm_speed(ep, t, t + WINDOW_S):.2f}, twin {arm_speed(twin, t, t + WINDOW_S):.2f} rad/s")
         print(f"  spill events: {dict(events_in(ep, t, t + WINDOW_S))}")
@@ -93,7 +94,8 @@ def main():
         resynth.append(r)
         print(f"  re-rendered offline with one rng: gap {r[0]:.1f} dB; arm's whine and motor muted: gap {r[1]:.1f} dB",
               flush=True)
-    for name, g in (("episodes", gaps), ("offline", [r[0] for r in resynth]), ("offline, arm muted", [r[1] for r in resynth])):
+    for name, g in (("episodes", gaps), ("offline", [r[0] for r in resynth]),
+                    ("offline, arm muted", [r[1] for r in resynth])):
         if g:
             g = np.array(g)
             print(f"{name}: {int((g >= 10).sum())}/{len(g)} spills >= 10 dB above their twin; gap median "

@@ -18,6 +18,7 @@ from gymnasium import spaces
 from fino_sim.config import ROBOTS, CROP_BOX, SensorConfig, check_choice, check_mode
 from fino_sim.failures import FailureSpec
 from fino_sim.policies.base import down
+from fino_sim.sensors import SAMPLE_RATE
 
 from .physics import DropMonitor, runaway, touching
 from .scene import TABLE_TOP_Z, FinoScene
@@ -37,7 +38,6 @@ HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1] - 0.27, TABLE_TOP_Z + 0.2])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
-AUDIO_RATE = 16000
 
 
 def look_at(pos, target) -> np.ndarray:
@@ -94,7 +94,7 @@ class FinoTaskEnv(gym.Env):
         if arm_camera:
             obs["arm_rgb"] = spaces.Box(0, 255, (h, w, 3), np.uint8)
         #: microphone samples per control step (16 kHz at 20 Hz: 800)
-        self._audio_block = int(round(AUDIO_RATE * self.dt))
+        self._audio_block = int(round(SAMPLE_RATE * self.dt))
         if audio:
             # the microphone's last control step as its stream delivered it (7 ms behind the physics
             # clock; Episode.audio is the whole waveform on the physics clock)

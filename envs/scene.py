@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 import fino_sim  # noqa: F401  (selects headless EGL before MuJoCo loads)
-from fino_sim.sensors.camera import decimate_visual_meshes
 from fino_sim.validate import quiet_robosuite_logs
+
+from .meshes import decimate_visual_meshes
 
 quiet_robosuite_logs()
 from robosuite.controllers import load_composite_controller_config  # noqa: E402

@@ -58,7 +58,7 @@ class SensorConfig:
     ``size=224`` renders FAILURE's 224x224 table crop directly; ``size=640`` renders the
     full 640x480 frame, whose crop box is :data:`CROP_BOX`. ``mesh_fraction``: the share of
     faces the robot's visual-only meshes keep when rendering (1.0 = the full meshes; see
-    :func:`fino_sim.sensors.camera.decimate_visual_meshes`).
+    :func:`fino_sim.envs.meshes.decimate_visual_meshes`).
     """
 
     size: int = 224

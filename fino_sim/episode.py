@@ -7,6 +7,7 @@ from typing import Any, Optional
 import numpy as np
 
 from .failures import FailureSpec
+from .sensors import SAMPLE_RATE
 
 
 @dataclass
@@ -41,7 +42,7 @@ class Episode:
     duration: float = 0.0
     arm_rgb: Optional[np.ndarray] = None            # T x H x W x 3 uint8 with arm_camera=True
     audio: Optional[np.ndarray] = None              # N float32 in [-1, 1]
-    sample_rate: int = 16000
+    sample_rate: int = SAMPLE_RATE
     audio_events: list[dict[str, Any]] = field(default_factory=list)
     step_times: Optional[np.ndarray] = None         # S seconds, time of each proprio/action row
 

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from fino_sim.config import CROP_BOX
+from fino_sim.envs.meshes import decimate_visual_meshes
 from fino_sim.sensors.camera import (
-    VISUAL_GEOMGROUP, XTION, DepthNoise, Intrinsics, RGBDCamera, decimate_visual_meshes, jitter_camera,
-    make_fast, pixel_rays, ray_zdepth, restore_camera,
+    VISUAL_GEOMGROUP, XTION, DepthNoise, Intrinsics, RGBDCamera, jitter_camera, make_fast, pixel_rays, ray_zdepth,
+    restore_camera,
 )
 
 

@@ -12,6 +12,8 @@
 """
 from pathlib import Path
 
+from ..sensors import SAMPLE_RATE as SAMPLE_RATE  # the WAVs' rate is the microphone's
+
 RGB_DIR = "imgs_awb"
 DEPTH_DIR = "depth_imgs"
 AUDIO_DIR = "audio"
@@ -28,7 +30,6 @@ STAMP_EXT = ".txt"
 DEPTH_EXT = ".tiff"
 AUDIO_EXT = ".wav"
 META_EXT = ".json"
-SAMPLE_RATE = 16000
 
 #: Action folder names, as in FAILURE.
 ACTIONS = ("push", "place", "pour", "put_in", "put_on")
