@@ -10,14 +10,15 @@ failure episodes, "s/ep" is the wall time of one episode in a worker with the en
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections import Counter
 from typing import Iterable, Optional, Sequence, Union
 
 from .config import MODES, ROBOTS, TASKS, check_choice, check_task
+from .jobs import Backend, LocalBackend, RecordLog, run_jobs
+from .jobs import default_workers as default_workers  # the CLI's default --workers
 
-#: Acceptance thresholds (issue 2, acceptance 3).
+#: Acceptance thresholds: clean runs must mostly succeed, full-severity injections must mostly fail.
 MIN_CLEAN_SUCCESS = 0.90      # without injection, per task
 MIN_FAILURE_AT_FULL = 0.90    # at severity 1.0, per (task, mode)
 MAX_INVALID = 0.01            # over every episode run
@@ -48,7 +49,8 @@ def parse_severities(value: Union[str, float, Sequence[float]]) -> list[float]:
         try:
             s = float(p)
         except (TypeError, ValueError):
-            raise ValueError(f"severities must be numbers in [0, 1] separated by commas (e.g. '1.0,0.5'), got {value!r}") from None
+            raise ValueError(f"severities must be numbers in [0, 1] separated by commas (e.g. '1.0,0.5'), "
+                             f"got {value!r}") from None
         if not (0.0 <= s <= 1.0) or math.isnan(s):
             raise ValueError(f"severity must be in [0, 1], got {p!r} in {value!r}")
         if s not in out:
@@ -83,10 +85,6 @@ class _ErrorsOnly:
         import logging
 
         return record.levelno >= logging.ERROR
-
-
-def _worker_init() -> None:
-    quiet_robosuite_logs()
 
 
 def _options(robot: str) -> dict:
@@ -129,6 +127,15 @@ def job_key(job_or_record) -> tuple:
     return tuple(job_or_record)
 
 
+#: Fields every outcome record of a ``--log`` file has.
+RECORD_FIELDS = _KEY + ("label", "failure_types", "onset", "near_miss", "invalid", "build_s", "wall_s")
+
+
+def record_log(path: str) -> RecordLog:
+    """The ``--log`` file at ``path``: outcome records keyed by :func:`job_key`."""
+    return RecordLog(path, key=job_key, fields=RECORD_FIELDS, written_by="'fino-sim validate --log'")
+
+
 def load_log(path: str) -> dict[tuple, dict]:
     """The outcome records already in a ``--log`` file, by job key.
 
@@ -136,78 +143,17 @@ def load_log(path: str) -> dict[tuple, dict]:
     the file, so that new records start on a line of their own; any other line that is not a complete
     record is an error naming the file and the line.
     """
-    import json
-    import warnings
-
-    if not os.path.exists(path):
-        return {}
-    with open(path, encoding="utf-8") as f:
-        lines = f.read().split("\n")
-    records: dict[tuple, dict] = {}
-    need = set(_KEY) | {"label", "failure_types", "onset", "near_miss", "invalid", "build_s", "wall_s"}
-    last = max((i for i, line in enumerate(lines) if line.strip()), default=-1)
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-            missing = need - set(rec) if isinstance(rec, dict) else need
-        except json.JSONDecodeError:
-            rec, missing = None, None
-        if rec is None or missing:
-            if i == last and not lines[i].endswith("}"):
-                warnings.warn(f"{path}: line {i + 1} is cut short (a killed run); that episode is run again")
-                with open(path, "r+", encoding="utf-8") as f:
-                    f.truncate(len("\n".join(lines[:i]).encode("utf-8")) + (1 if i else 0))
-                continue
-            what = "is not JSON" if rec is None else f"lacks the field(s) {sorted(missing)}"
-            raise ValueError(f"{path}: line {i + 1} {what}; expected one outcome record per line "
-                             f"as written by 'fino-sim validate --log'")
-        records[job_key(rec)] = rec
-    return records
+    return record_log(path).load()
 
 
-def _append(path: str, record: dict) -> None:
-    import json
-
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(record) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+def _postfix(results: list[dict]) -> dict:
+    return {"task": results[-1]["task"], "failure": sum(r["label"] == 1 for r in results),
+            "success": sum(r["label"] == 0 for r in results)}
 
 
-def _run_all(jobs: list[tuple], workers: int, progress: bool, log: Optional[str] = None) -> list[dict]:
-    from tqdm import tqdm
-
-    known = load_log(log) if log else {}
-    results: list[dict] = [known[job_key(j)] for j in jobs if job_key(j) in known]
-    jobs = [j for j in jobs if job_key(j) not in known]
-    bar = tqdm(total=len(jobs) + len(results), initial=len(results), unit="ep", desc="validate",
-               disable=not progress, dynamic_ncols=True)
-
-    def done(r: dict) -> None:
-        if log:
-            _append(log, r)
-        results.append(r)
-        fails = sum(x["label"] == 1 for x in results)
-        bar.set_postfix({"task": r["task"], "failure": fails, "success": sum(x["label"] == 0 for x in results)}, refresh=False)
-        bar.update(1)
-
-    try:
-        if workers == 1 or len(jobs) <= 1:
-            quiet_robosuite_logs()
-            for job in jobs:
-                done(run_job(job))
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")   # not fork: MuJoCo/EGL contexts do not survive a fork
-            with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init) as pool:
-                for r in pool.imap_unordered(run_job, jobs, chunksize=1):
-                    done(r)
-    finally:
-        bar.close()
-    return results
+def _run_all(jobs: list[tuple], backend: Backend, progress: bool, log: Optional[str] = None) -> list[dict]:
+    return run_jobs(jobs, run_job, backend=backend, log=record_log(log) if log else None, key=job_key,
+                    desc="validate", progress=progress, postfix=_postfix)
 
 
 # ----------------------------------------------------------------------------- aggregation
@@ -248,19 +194,22 @@ def summarize(task: str, mode: Optional[str], severity: Optional[float], results
 
 def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = "Baxter",
              severities: Union[str, Sequence[float]] = (1.0, 0.5), workers: int = 1, progress: bool = True,
-             log: Optional[str] = None) -> list[dict]:
+             log: Optional[str] = None, backend: Optional[Backend] = None) -> list[dict]:
     """Run the validation episodes and return one row per (task, mode or "none", severity).
 
     ``tasks``: "all", a comma list or a sequence; ``seeds``: episodes per row (seeds 0..seeds-1);
     ``workers`` > 1 runs a 'spawn' process pool, each process building its own envs; ``log``: a JSON-lines
     file that gets every outcome record as it finishes, and whose records are reused (a stopped run resumes).
+    ``backend``: where the episodes run instead (a :class:`fino_sim.jobs.Backend`; ``workers`` is then unused).
     """
     tasks = parse_tasks(tasks)
     seeds = _check_int("seeds", seeds)
     check_choice("robot", robot, ROBOTS)
     severities = parse_severities(severities)
     workers = _check_int("workers", workers)
-    results = _run_all(plan_jobs(tasks, seeds, robot, severities), workers, progress, log)
+    if backend is None:
+        backend = LocalBackend(workers, initializer=quiet_robosuite_logs)
+    results = _run_all(plan_jobs(tasks, seeds, robot, severities), backend, progress, log)
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         groups.setdefault((r["task"], r["mode"], r["severity"]), []).append(r)
@@ -280,7 +229,8 @@ def format_table(rows: list[dict]) -> str:
     """A markdown table of the rows (paste-able into the README)."""
     head = ["task", "mode", "severity", "n", "success", "failure", "dominant type (of failures)", "aimed type",
             "dominant = aimed", "mean onset s", "near miss", "invalid", "s/episode"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 4 + ["---:"] * 2 + ["---"] * 3 + ["---:"] * 4) + "|"]
+    align = ["---"] * 4 + ["---:"] * 2 + ["---"] * 3 + ["---:"] * 4
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(align) + "|"]
     for r in rows:
         dom = "-" if r["dominant"] is None else f"{r['dominant']} ({r['dominant_n']}/{r['n_failure']})"
         match = "-" if r["dominant_is_aimed"] is None else ("yes" if r["dominant_is_aimed"] else "**no**")
@@ -309,7 +259,8 @@ def check_acceptance(rows: list[dict]) -> list[str]:
                 bad.append(f"{label} at severity 1.0: failure {_pct(r['failure'])} ({r['n_failure']}/{r['n']}) "
                            f"< {_pct(MIN_FAILURE_AT_FULL)}")
             if not r["dominant_is_aimed"]:
-                bad.append(f"{label} at severity 1.0: dominant failure type {r['dominant']!r} is not the aimed {r['aimed']!r}")
+                bad.append(f"{label} at severity 1.0: dominant failure type {r['dominant']!r} "
+                           f"is not the aimed {r['aimed']!r}")
     total = sum(r["n"] for r in rows)
     invalid = sum(r["n_invalid"] for r in rows)
     if total and invalid > MAX_INVALID * total + 1e-9:
@@ -322,9 +273,7 @@ def unchecked_criteria(rows: list[dict]) -> list[str]:
     notes = []
     for task in dict.fromkeys(r["task"] for r in rows):
         if not any(r["task"] == task and r["mode"] != "none" and r["severity"] == FULL_SEVERITY for r in rows):
-            notes.append(f"{task}: no severity-1.0 rows, so the failure-rate and dominant-type criteria were not checked")
+            notes.append(f"{task}: no severity-1.0 rows, so the failure-rate and dominant-type criteria "
+                         "were not checked")
     return notes
 
-
-def default_workers() -> int:
-    return os.cpu_count() or 1

@@ -11,8 +11,8 @@ uninterrupted run.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -22,11 +22,13 @@ import numpy as np
 
 from ..config import MODES, ROBOTS, TASKS, SensorConfig, check_choice, check_mode, check_task
 from ..failures import FailureSpec
+from ..jobs import Backend, LocalBackend, default_workers, progress_bar
 from . import layout, writer
 
 LOCK_FILE = ".generate.lock"
 #: Fields of GenerateConfig that change what is written; a resume must match them exactly.
-CONTENT_FIELDS = ("tasks", "n", "failure_rate", "modes", "severity", "seed", "robot", "size", "fps", "arm_camera", "twins")
+CONTENT_FIELDS = ("tasks", "n", "failure_rate", "modes", "severity", "seed", "robot", "size", "fps", "arm_camera",
+                  "twins")
 _TASK_INDEX = {t: i for i, t in enumerate(TASKS)}
 
 
@@ -87,7 +89,7 @@ class GenerateConfig:
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         self.seed = int(self.seed)
-        self.workers = (os.cpu_count() or 1) if self.workers is None else int(self.workers)
+        self.workers = default_workers() if self.workers is None else int(self.workers)
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers!r}")
         check_choice("robot", self.robot, ROBOTS)
@@ -122,10 +124,12 @@ class GenerateConfig:
         valid = sorted({m for t in self.tasks for m in MODES[t]})
         for m in modes:
             if m not in valid:
-                raise ValueError(f"failure mode {m!r} is supported by none of the tasks {', '.join(self.tasks)}; valid modes: {', '.join(valid)}")
+                raise ValueError(f"failure mode {m!r} is supported by none of the tasks {', '.join(self.tasks)}; "
+                                 f"valid modes: {', '.join(valid)}")
         for t in self.tasks:
             if not any(m in MODES[t] for m in modes):
-                raise ValueError(f"none of the modes {', '.join(modes)} applies to task {t!r}; valid modes for {t}: {', '.join(MODES[t])}")
+                raise ValueError(f"none of the modes {', '.join(modes)} applies to task {t!r}; "
+                                 f"valid modes for {t}: {', '.join(MODES[t])}")
         return modes
 
     def task_modes(self, task: str) -> list[str]:
@@ -208,7 +212,8 @@ def run_job(job: dict, root: str, episode_fn: Optional[Callable], episode_kwargs
             break
         invalid.append({"seed": int(seed), "reason": bad.invalid_reason, "twin": bad is twin})
     else:
-        raise RuntimeError(f"{task} episode {job['index']} (bag {job['bag']}) was invalid {max_retries + 1} times in a row: {invalid}")
+        raise RuntimeError(f"{task} episode {job['index']} (bag {job['bag']}) was invalid {max_retries + 1} times "
+                           f"in a row: {invalid}")
     for ep in (episode, twin):
         if ep is not None and ep.task != task:
             raise ValueError(f"episode_fn returned an episode of task {ep.task!r} for task {task!r}")
@@ -219,19 +224,6 @@ def run_job(job: dict, root: str, episode_fn: Optional[Callable], episode_kwargs
     if twin is not None and twin_bag in job["stage"]:
         staged.append(writer.stage_episode(root, twin, twin_bag, twin_of=job["bag"], extra=extra))
     return staged
-
-
-def _worker_init(parent_pid: int) -> None:
-    """Die with the parent: a worker orphaned by ``kill -9`` must not keep writing into .staging."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # 1 = PR_SET_PDEATHSIG (Linux)
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        pass
-    if os.getppid() != parent_pid:     # the parent died before prctl took effect
-        os._exit(1)
 
 
 # ----------------------------------------------------------------------------- generate
@@ -256,13 +248,15 @@ def _check_existing(root: Path, config: GenerateConfig) -> dict:
                              "(it may be real data): choose an empty --out folder")
         return {}
     if info.get("schema_version") != layout.SCHEMA_VERSION:
-        raise ValueError(f"{root / layout.DATASET_FILE}: schema version {info.get('schema_version')!r}, this generator writes {layout.SCHEMA_VERSION}")
+        raise ValueError(f"{root / layout.DATASET_FILE}: schema version {info.get('schema_version')!r}, "
+                         f"this generator writes {layout.SCHEMA_VERSION}")
     old = info.get("config") or {}
     new = config.content_dict()
     diff = [f"{k} (existing {old.get(k)!r}, requested {new[k]!r})" for k in CONTENT_FIELDS if old.get(k) != new[k]]
     if diff:
-        raise ValueError(f"{root} was generated with a different config, so resuming would mix datasets; fields that differ: "
-                         f"{'; '.join(diff)}. Re-run with the original options or choose another --out.")
+        raise ValueError(f"{root} was generated with a different config, so resuming would mix datasets; "
+                         f"fields that differ: {'; '.join(diff)}. Re-run with the original options "
+                         "or choose another --out.")
     return info
 
 
@@ -303,24 +297,27 @@ def _disk_bytes(root: Path) -> int:
     return sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
 
 
-def generate(config: GenerateConfig, episode_fn: Optional[Callable] = None, progress: bool = True) -> dict:
+def generate(config: GenerateConfig, episode_fn: Optional[Callable] = None, progress: bool = True,
+             backend: Optional[Backend] = None) -> dict:
     """Generate (or resume) the dataset ``config`` describes; return a summary dict (see :func:`summary_line`).
 
     ``episode_fn(task, seed, failure=..., robot=, size=, fps=, render=True, arm_camera=)`` makes
     one Episode; the default is :func:`fino_sim.run_episode`. With ``workers > 1`` it must be
-    importable by name (it is sent to 'spawn' worker processes).
+    importable by name (it is sent to 'spawn' worker processes). ``backend``: where the episodes run
+    (a :class:`fino_sim.jobs.Backend`; default ``LocalBackend(config.workers)``).
     """
     t0 = time.perf_counter()
     root = Path(config.out)
     root.mkdir(parents=True, exist_ok=True)
     lock = _lock(root)
     try:
-        return _generate_locked(config, root, episode_fn, progress, t0)
+        return _generate_locked(config, root, episode_fn, progress, t0,
+                                LocalBackend(config.workers) if backend is None else backend)
     finally:
         lock.close()
 
 
-def _generate_locked(config, root, episode_fn, progress, t0) -> dict:
+def _generate_locked(config, root, episode_fn, progress, t0, backend: Backend) -> dict:
     info = _check_existing(root, config)
     writer.clear_staging(root)
     metas = writer.load_metas(root, config.tasks)
@@ -341,7 +338,7 @@ def _generate_locked(config, root, episode_fn, progress, t0) -> dict:
         writer.write_indexes(root, metas, header, config.tasks, changed=changed)
 
     flush()
-    bar = _progress_bar(len(bags), len(metas), progress)
+    bar = progress_bar("generate", len(bags), len(metas), progress)
 
     def on_result(staged: list[dict]) -> None:
         for meta in staged:
@@ -354,48 +351,17 @@ def _generate_locked(config, root, episode_fn, progress, t0) -> dict:
             bar.update(1)
         _postfix(bar, metas, run)
 
-    kwargs = {"robot": config.robot, "size": config.size, "fps": config.fps, "render": True, "arm_camera": config.arm_camera}
+    kwargs = {"robot": config.robot, "size": config.size, "fps": config.fps, "render": True,
+              "arm_camera": config.arm_camera}
+    job_fn = functools.partial(run_job, root=str(root), episode_fn=episode_fn, episode_kwargs=kwargs,
+                               max_retries=config.max_retries)
     try:
-        if config.workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                on_result(run_job(job, str(root), episode_fn, kwargs, config.max_retries))
-        else:
-            _run_pool(jobs, root, episode_fn, kwargs, config, on_result)
+        backend.run(jobs, job_fn, lambda i, staged: on_result(staged))   # committed here, as each job finishes
     finally:
         bar.close()
     flush(final=True)
     writer.clear_staging(root)
     return _summary(root, config, metas, bags, run, kept, time.perf_counter() - t0)
-
-
-def _run_pool(jobs, root, episode_fn, kwargs, config, on_result) -> None:
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    import pickle
-
-    try:
-        pickle.dumps(episode_fn)
-    except (pickle.PicklingError, AttributeError, TypeError) as e:
-        raise ValueError(f"episode_fn {episode_fn!r} cannot be sent to worker processes ({e}); "
-                         "use a module-level function or workers=1") from None
-    ctx = mp.get_context("spawn")   # not fork: MuJoCo/EGL contexts do not survive a fork
-    with ProcessPoolExecutor(max_workers=min(config.workers, len(jobs)), mp_context=ctx,
-                             initializer=_worker_init, initargs=(os.getpid(),)) as pool:
-        futures = [pool.submit(run_job, job, str(root), episode_fn, kwargs, config.max_retries) for job in jobs]
-        try:
-            for fut in as_completed(futures):
-                on_result(fut.result())
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
-
-
-def _progress_bar(total: int, done: int, enabled: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=done, unit="ep", desc="generate", disable=not enabled, dynamic_ncols=True)
 
 
 def _postfix(bar, metas: dict, run: dict) -> None:
