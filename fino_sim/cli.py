@@ -126,6 +126,57 @@ def cmd_stats(args) -> int:
     return 0
 
 
+def cmd_eval(args) -> int:
+    """Put a failure detector (a FINO-Net checkpoint, 'module:attr', or a reference detector: always-failure,
+    audio-energy) through a dataset's episodes, read from disk, and write report.json, report.md and PNG plots:
+    episode metrics beside the reference detectors and the majority class, recall per failure type, false alarms,
+    online accuracy and detection delay, stress curves, sensor faults, twins, latency. --generate makes the data
+    first (cached by its options and the fino-sim version). Exit status 1 when the detector failed on some episode
+    (the report lists them).
+
+    example:
+      fino-sim eval --detector runs/sim/best.pt --data data/sim --out report/
+      fino-sim eval --detector audio-energy --generate "task=place,n=50,modes=drop,severity=0:1,robot=Panda" --out rep/
+      fino-sim eval --detector mypkg.detectors:MyDetector --data data/sim --faults audio_off,noise --split test
+    """
+    from .eval.bench import EvalConfig, evaluate
+    from .eval.protocol import load_detector
+    from .eval.report import write_report
+
+    config = EvalConfig(threshold=args.threshold, online_steps=args.online_steps, samplings=args.samplings,
+                        faults=args.faults, stress_bins=args.stress_bins, seed=args.seed, tasks=args.tasks,
+                        split=args.split, references=not args.no_references)
+    device = args.device
+    if device == "auto":
+        import torch
+
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    detector, identity = load_detector(args.detector, device=device)
+    if args.generate is not None:
+        from .eval.cache import dataset_for
+
+        root, summary = dataset_for(args.generate, cache=args.cache, progress=not args.no_progress)
+        print(f"data: {root} ({summary['complete']} episodes, {summary['generated']} generated now)")
+    else:
+        root = _dataset_dir(args.data)
+    failures: list[str] = []
+
+    def on_error(message: str) -> None:
+        failures.append(message)
+        print(f"{PROG}: episode failed: {message}", file=sys.stderr)
+
+    report = evaluate(detector, root, config, device=device, progress=not args.no_progress,
+                      annotations=args.annotations, on_error=on_error, identity=identity)
+    written = write_report(report, args.out)
+    m = report["metrics"]
+    refs = ", ".join(f"{k} {v['metrics']['overall']['f1']:.2f}"
+                     for k, v in report["references"].items() if v["metrics"])
+    head = (f"weighted F1 {m['overall']['f1']:.2f} on {m['overall']['n']} episodes (majority class "
+            f"{m['overall']['majority']['f1']:.2f}" + (f", {refs}" if refs else "") + ")") if m else "no episode scored"
+    print(f"{identity['name']}: {head}; {len(failures)} episode(s) failed -> {written['md']}")
+    return 1 if failures else 0
+
+
 def _dataset_dir(path: str) -> Path:
     root = Path(path)
     if not root.is_dir():
@@ -198,6 +249,35 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _add_verb(sub, "stats", cmd_stats, "print counts per task x label x failure type, lengths, onsets")
     p.add_argument("data", help="dataset folder (generated or real FAILURE data)")
+
+    p = _add_verb(sub, "eval", cmd_eval,
+                  "test a failure detector on episodes: metrics, online delay, stress, faults, twins")
+    p.add_argument("--detector", required=True,
+                   help="a FINO-Net checkpoint (.pt), 'module:attr' (a class or factory), "
+                        "always-failure or audio-energy")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", help="dataset folder in the FAILURE layout (generated or real)")
+    src.add_argument("--generate", metavar="SPEC",
+                     help="generate the data first, e.g. 'task=place,n=50,modes=drop,severity=0:1' "
+                          "(keys: task n modes severity robot size fps seed failure_rate twins workers)")
+    p.add_argument("--out", default="report", help="output folder for report.json, report.md and the plots")
+    p.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda when available)")
+    p.add_argument("--faults", default="all",
+                   help="comma list of sensor faults (audio_off, depth_off, occlude, noise), all or none")
+    p.add_argument("--threshold", type=float, default=0.5, help="p(failure) at or above this counts as a failure")
+    p.add_argument("--online-steps", type=int, default=10,
+                   help="observed fractions 1/N .. 1 for online detection (0: none)")
+    p.add_argument("--samplings", type=int, default=10, help="seeded predict_partial calls per observed fraction")
+    p.add_argument("--stress-bins", type=int, default=4, help="bins over each mode's injected magnitude")
+    p.add_argument("--seed", type=int, default=0, help="seed of the online frame samplings and the faults' noise")
+    p.add_argument("--tasks", default="all", help=tasks_help)
+    p.add_argument("--split", default="all", choices=("all", "train", "val", "test"),
+                   help="the reference split to evaluate")
+    p.add_argument("--annotations", default=None, help="folder of released <action>_annotation.txt files (real data)")
+    p.add_argument("--cache", default=None,
+                   help="cache folder for --generate (default $FINO_SIM_CACHE or ~/.cache/fino-sim)")
+    p.add_argument("--no-references", action="store_true", help="do not score the reference detectors beside it")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 

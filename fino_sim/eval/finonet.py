@@ -1,0 +1,113 @@
+"""FINO-Net as a detector of the bench's protocol: an observation in, p(failure) out.
+
+The observation's arrays become network input through :func:`fino_sim.data.preprocess.network_inputs`,
+the function :class:`~fino_sim.data.FailureDataset` uses, with the checkpoint's preprocessing config.
+Which frames: the observation carries no phases (they are part of the truth), so the frames are chosen
+as the reference preprocessing does on real data: frames whose mean depth is above the occlusion
+threshold, split into three equal parts, ``n_first`` drawn from the first and ``n_last`` from the last.
+For ``predict_partial`` the same is done on what was observed up to ``t`` only, so the "last part" is
+the latest third seen so far, never the recorded retreat phase, which lies in the future there.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..data import preprocess as P
+
+__all__ = ["FinoNetDetector", "select_frames"]
+
+
+def select_frames(depth: np.ndarray, cfg, rng: np.random.Generator) -> np.ndarray:
+    """The T frame indices for these depth frames: the depth filter, three equal parts, draws from the first and last.
+
+    When fewer than three frames pass the filter (a partial observation can be short, or the arm covers
+    the view) every frame is used instead; with fewer than three frames in all, both draws come from all.
+    """
+    n = len(depth)
+    means = np.asarray(depth, dtype=np.float64).reshape(n, -1).mean(axis=1)
+    visible = P.visible_frames(means, cfg.depth_threshold)
+    if len(visible) < 3:
+        visible = np.arange(n)
+    if len(visible) < 3:
+        first = last = visible
+    else:
+        first, _, last = P.three_parts(visible)
+    return np.concatenate([P.draw(first, cfg.n_first, rng), P.draw(last, cfg.n_last, rng)])
+
+
+class FinoNetDetector:
+    """A FINO-Net checkpoint (``fino-sim train``'s ``best.pt``) behind ``predict`` / ``predict_partial``.
+
+    ``seed`` fixes the frame draw of ``predict`` (one draw per call, the same for every episode's call);
+    ``predict_partial`` draws with the bench's generator.
+    """
+
+    def __init__(self, checkpoint, device: str = "cpu", seed: int = 0):
+        import torch
+
+        from ..detector import load_checkpoint
+
+        self.path = Path(checkpoint)
+        self.device = _device(device)
+        self.model, self.ckpt = load_checkpoint(self.path, map_location=self.device)
+        self.model.to(self.device).eval()
+        self.modalities = tuple(self.ckpt["modalities"])
+        pre = self.ckpt["preprocess"]
+        self.preprocess = pre if isinstance(pre, P.PreprocessConfig) else P.PreprocessConfig(**pre)
+        self.seed = int(seed)
+        self.name = f"FINO-Net ({self.path.name}, {'+'.join(self.modalities)})"
+        self._torch = torch
+
+    def config_dict(self) -> dict:
+        cfg = self.ckpt.get("config")
+        return cfg.to_dict() if hasattr(cfg, "to_dict") else dict(cfg or {})
+
+    def params(self) -> dict:
+        return {
+            "modalities": list(self.modalities),
+            "preprocess": self.preprocess.to_dict(),
+            "seed": self.seed,
+            "device": str(self.device),
+        }
+
+    def inputs(self, obs, frames: np.ndarray) -> dict:
+        """Network input tensors (unbatched) for these frames of ``obs``, through ``network_inputs``."""
+        need = set(self.modalities)
+        if "audio" in need and obs.audio is None:
+            raise ValueError("this FINO-Net uses audio and the observation has none (no WAV)")
+        return P.network_inputs(
+            obs.rgb[frames] if "rgb" in need else None,
+            obs.depth[frames] if "depth" in need else None,
+            obs.audio if "audio" in need else None,
+            self.preprocess,
+        )
+
+    def score(self, inputs: dict) -> float:
+        torch = self._torch
+        with torch.no_grad():
+            batch = {k: v.unsqueeze(0).to(self.device) for k, v in inputs.items()}
+            logits = self.model(**batch)
+            return float(torch.softmax(logits.float(), dim=1)[0, 1].item())
+
+    def predict(self, obs) -> float:
+        frames = select_frames(obs.depth, self.preprocess, np.random.default_rng(self.seed))
+        return self.score(self.inputs(obs, frames))
+
+    def predict_partial(self, obs, t, rng: Optional[np.random.Generator] = None) -> float:
+        rng = np.random.default_rng(self.seed) if rng is None else rng
+        obs = obs.until(t)  # a no-op on what the bench passes; a full observation is cut at t
+        return self.score(self.inputs(obs, select_frames(obs.depth, self.preprocess, rng)))
+
+
+def _device(device: str):
+    import torch
+
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if str(device).startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} requested but CUDA is not available here; use --device cpu")
+    return torch.device(device)
