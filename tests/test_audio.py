@@ -1,8 +1,6 @@
 """Contact logging and audio synthesis on raw MuJoCo scenes (no robosuite): boxes and beads on a plane."""
 from __future__ import annotations
 
-import time
-
 import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 import librosa
 import mujoco
@@ -89,6 +87,7 @@ def test_material_table_has_every_material_with_sources():
         assert f.min() >= lo and f.max() <= hi, name
 
 
+@pytest.mark.sim
 def test_unknown_material_and_bad_config_are_clear_errors():
     m, _ = box_scene(0.1)
     with pytest.raises(ValueError, match="unknown material 'glasss'"):
@@ -100,6 +99,7 @@ def test_unknown_material_and_bad_config_are_clear_errors():
                    np.random.default_rng(0))
 
 
+@pytest.mark.sim
 def test_drop_impact_is_logged_with_physical_impulse():
     _, events, _, t_contact, log = drop_episode(0, height=0.15)
     assert log.n_impacts >= 1
@@ -114,6 +114,7 @@ def test_drop_impact_is_logged_with_physical_impulse():
 
 
 @pytest.mark.parametrize("seed", range(5))
+@pytest.mark.sim
 def test_audio_onset_within_20ms_of_first_table_contact(seed):
     audio, _, _, t_contact, _ = drop_episode(seed)
     env = librosa.onset.onset_strength(y=audio, sr=FS, hop_length=64, n_fft=256, n_mels=32)
@@ -130,6 +131,7 @@ def test_audio_onset_within_20ms_of_first_table_contact(seed):
     assert abs(rise - t_contact) <= 0.02, (rise, t_contact)
 
 
+@pytest.mark.sim
 def test_gentle_placement_at_least_10db_quieter_than_drop():
     for seed in range(3):
         drop, _, _, t_drop, _ = drop_episode(seed, height=0.15)
@@ -138,6 +140,7 @@ def test_gentle_placement_at_least_10db_quieter_than_drop():
         assert window_db(drop, t_drop) - window_db(gentle, t_gentle) >= 10.0
 
 
+@pytest.mark.sim
 def test_same_seed_gives_identical_samples_and_events():
     a1, ev1, _, _, _ = drop_episode(7)
     a2, ev2, _, _, _ = drop_episode(7)
@@ -146,6 +149,7 @@ def test_same_seed_gives_identical_samples_and_events():
     assert not np.array_equal(a1, a3)
 
 
+@pytest.mark.sim
 def test_mfcc_finite_and_no_clipping_for_loud_drops():
     for seed, material in ((0, "metal"), (1, "ceramic"), (2, "wood")):
         audio, _, info, _, _ = drop_episode(seed, height=0.3, material=material)
@@ -164,6 +168,7 @@ def test_to_int16_clips_instead_of_wrapping():
     assert to_int16(x).tolist() == [-32767, -32767, 0, 16384, 32767, 32767]
 
 
+@pytest.mark.sim
 def test_toppling_box_rings_again_while_still_touching():
     """A box balanced on an edge falls flat: the pair never separates but the slap is an impact."""
     m, d = box_scene(0.0, tilt_deg=(0.0, 40.0), half=0.04)
@@ -176,6 +181,7 @@ def test_toppling_box_rings_again_while_still_touching():
 
 
 @pytest.mark.parametrize("cone", ["elliptic", "pyramidal"])
+@pytest.mark.sim
 def test_pushed_box_scrapes_and_resting_box_does_not(cone):
     def episode(push_speed):
         m, d = box_scene(0.0, cone=cone)
@@ -218,6 +224,7 @@ def bead_scene(cup_x: float):
     return m, mats
 
 
+@pytest.mark.sim
 def test_beads_in_cup_and_on_table_are_logged_with_their_materials():
     kinds = {}
     for where, cup_x in (("cup", 0.0), ("table", 0.5)):
@@ -259,6 +266,7 @@ def test_bead_on_bead_is_quieter_than_bead_on_table():
         assert window_db(audio, 0.5, 0.1) - window_db(audio, 0.1, 0.1) >= 2.0
 
 
+@pytest.mark.sim
 def test_robot_motion_and_gripper_are_heard_and_logged():
     log = RobotSoundLog()
     for k in range(41):
@@ -277,6 +285,7 @@ def test_robot_motion_and_gripper_are_heard_and_logged():
         log.append(2.1, np.zeros(6))
 
 
+@pytest.mark.sim
 def test_plot_audio_writes_a_readable_png(tmp_path):
     audio, events, _, t_contact, _ = drop_episode(0)
     path = plot_audio(audio, FS, events, tmp_path / "audio.png", title="drop", onset=t_contact)
@@ -287,21 +296,18 @@ def test_plot_audio_writes_a_readable_png(tmp_path):
     assert Image.open(tmp_path / "audio16.png").size == img.size
 
 
-def test_logger_cost_print_only():
+@pytest.mark.sim
+def test_contact_logger_observes_without_changing_the_physics():
+    """Recording every substep leaves the simulation bit for bit as it is without the logger, and
+    every bead's landing is logged (its cost per control step is bench/bench_audio.py's measure)."""
     m, mats = bead_scene(0.0)
-    d = mujoco.MjData(m)
+    logged, plain = mujoco.MjData(m), mujoco.MjData(m)
     logger = ContactLogger(m, mats, rng=np.random.default_rng(0))
-    spent, steps, ncon = 0.0, 0, []
-    while d.time < 0.6:
-        for _ in range(SUBSTEPS):
-            mujoco.mj_step(m, d)
-            t0 = time.perf_counter()
-            logger.record(d)
-            spent += time.perf_counter() - t0
-            ncon.append(d.ncon)
-        steps += 1
-    t0 = time.perf_counter()
-    logger.to_arrays()
-    spent += time.perf_counter() - t0
-    print(f"\ncontact logging: {1e3 * spent / steps:.2f} ms per control step, "
-          f"{np.mean(ncon):.0f} contacts per substep on average")
+    while logged.time < 0.6:
+        mujoco.mj_step(m, logged)
+        logger.record(logged)
+        mujoco.mj_step(m, plain)
+    assert np.array_equal(logged.qpos, plain.qpos) and np.array_equal(logged.qvel, plain.qvel)
+    log = logger.to_arrays()
+    hit = set(log.impact_body1.tolist()) | set(log.impact_body2.tolist())
+    assert set(range(2, m.nbody)) <= hit, sorted(set(range(2, m.nbody)) - hit)   # bodies 2.. are the 16 beads

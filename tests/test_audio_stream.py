@@ -77,6 +77,7 @@ def irregular(duration: float, seed: int) -> list[float]:
     return out
 
 
+@pytest.mark.sim
 def test_stream_equals_offline_on_a_real_episode(episode):
     log, robot, duration = episode
     audio, events, info = synthesize(log, robot, duration, np.random.default_rng(5), return_info=True)
@@ -95,6 +96,7 @@ def test_stream_equals_offline_on_a_real_episode(episode):
     assert {"impact", "slide", "robot"} <= kinds, kinds
 
 
+@pytest.mark.sim
 def test_advance_reads_no_entry_at_or_after_t_end(episode):
     log, robot, duration = episode
     t_ends = irregular(duration, 1)
@@ -104,6 +106,7 @@ def test_advance_reads_no_entry_at_or_after_t_end(episode):
     assert np.array_equal(a_full, a_cut) and e_full == e_cut
 
 
+@pytest.mark.sim
 def test_live_logger_stepped_in_control_steps_matches_offline():
     """A box dropped on a table, logged live and streamed every 50 ms (25 substeps): impacts found in
     a step's first substep are dated into the previous step, and the stream still equals the offline
@@ -128,6 +131,7 @@ def test_live_logger_stepped_in_control_steps_matches_offline():
         assert 0 < info["stream_latency_s"] <= 0.008
 
 
+@pytest.mark.sim
 def test_finish_renders_the_last_block_and_same_seed_same_samples(episode):
     log, robot, duration = episode
     blocks, (audio, events, info) = stream(log, robot, [0.5, 1.0, 1.0, 2.3], 9)
@@ -147,6 +151,7 @@ def test_finish_renders_the_last_block_and_same_seed_same_samples(episode):
         s.advance(log, robot, 0.5)
 
 
+@pytest.mark.sim
 def test_clipping_is_counted_and_never_wraps(episode):
     log, robot, duration = episode
     loud = AudioConfig(level_dbfs=30.0, whine_dbfs_range=(0.0, 0.0))
@@ -156,6 +161,7 @@ def test_clipping_is_counted_and_never_wraps(episode):
     assert np.isfinite(audio).all() and np.array_equal(np.concatenate(blocks), audio)
 
 
+@pytest.mark.sim
 def test_scrape_continues_smoothly_across_blocks():
     """A box pushed across the table for 0.6 s: streamed in 50 ms blocks, the scrape runs through
     the block boundaries without a step (the largest sample-to-sample change there is no larger

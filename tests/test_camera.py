@@ -66,6 +66,7 @@ def crop(scene):
     cam.close()
 
 
+@pytest.mark.sim
 def test_shapes_and_dtypes(full, crop):
     for cam, shape in ((full, (480, 640)), (crop, (224, 224))):
         rgb, depth = cam.render()
@@ -85,6 +86,7 @@ def test_xtion_intrinsics():
 
 
 @pytest.mark.parametrize("which", ["full", "crop", "crop64"])
+@pytest.mark.sim
 def test_depth_matches_mj_ray(which, scene, full, crop):
     cam = {"full": full, "crop": crop}.get(which)
     owned = cam is None
@@ -110,6 +112,7 @@ def test_depth_matches_mj_ray(which, scene, full, crop):
             cam.close()
 
 
+@pytest.mark.sim
 def test_crop_render_equals_full_frame_slice(full, crop):
     rgb_f, depth_f = full.render()
     rgb_c, depth_c = crop.render()
@@ -133,6 +136,7 @@ def test_pixel_rays_window_edges():
     np.testing.assert_allclose(centre, [[0, 0, -1]], atol=1e-12)
 
 
+@pytest.mark.sim
 def test_noise_deterministic_per_seed(scene):
     cam = RGBDCamera(*scene, "head", 224, 224, crop=CROP_BOX, noise=True)
     try:
@@ -150,6 +154,7 @@ def test_noise_deterministic_per_seed(scene):
         cam.close()
 
 
+@pytest.mark.sim
 def test_noise_off_camera_ignores_rng(crop):
     _, a = crop.render(np.random.default_rng(1))
     _, b = crop.render()
@@ -191,6 +196,7 @@ def test_depth_noise_validation():
         DepthNoise(baseline_m=0)
 
 
+@pytest.mark.sim
 def test_sites_and_collision_geoms_not_in_depth(crop):
     model, data = make_scene(site=False, collision=False)
     with RGBDCamera(model, data, "head", 224, 224, crop=CROP_BOX, noise=False) as plain:
@@ -207,6 +213,7 @@ def test_sites_and_collision_geoms_not_in_depth(crop):
     assert (depth_s != depth_c).sum() > 50
 
 
+@pytest.mark.sim
 def test_rebind_and_many_contexts(scene):
     model, data = scene
     _, ref = RGBDCamera(model, data, "head", 32, 32, crop=CROP_BOX, noise=False).render()
@@ -228,6 +235,7 @@ def test_rebind_and_many_contexts(scene):
         np.testing.assert_array_equal(cam.render()[1], ref)
 
 
+@pytest.mark.sim
 def test_bad_inputs(scene):
     with pytest.raises(ValueError, match="cameras: \\['head'\\]"):
         RGBDCamera(*scene, "wrist", 32, 32)
@@ -237,6 +245,7 @@ def test_bad_inputs(scene):
         RGBDCamera(*scene, "head", 32, 32, geomgroup=(1, 1))
 
 
+@pytest.mark.sim
 def test_make_fast():
     model, _ = make_scene()
     make_fast(model)
@@ -244,6 +253,7 @@ def test_make_fast():
     assert model.vis.global_.offwidth >= 640 and model.vis.global_.offheight >= 480
 
 
+@pytest.mark.sim
 def test_jitter_camera_restores_and_does_not_accumulate():
     model, data = make_scene()
     pos0, quat0 = model.cam_pos[0].copy(), model.cam_quat[0].copy()
@@ -294,6 +304,7 @@ def _methods():
 
 
 @pytest.mark.parametrize("method", _methods())
+@pytest.mark.sim
 def test_decimated_visual_mesh_has_no_holes(tmp_path, method):
     obj = tmp_path / "ball.obj"
     _soup_sphere_obj(obj)
@@ -348,6 +359,7 @@ def _erode(mask):
     return out
 
 
+@pytest.mark.sim
 def test_envs_render_decimated_meshes_with_unchanged_physics():
     """The envs' default mesh_fraction=0.1 decimates the robot's visual-only meshes; collision
     meshes, masses and inertias stay, so the same seed gives the same physics bit for bit."""

@@ -80,6 +80,7 @@ def test_registered_ids_are_the_five_tasks():
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.sim
 def test_check_env(envs, env_id):
     env = envs(env_id)
     with warnings.catch_warnings():
@@ -94,6 +95,7 @@ def test_check_env(envs, env_id):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.sim
 def test_observation_dtypes_in_space(envs, env_id):
     env = envs(env_id)
     space = env.observation_space
@@ -113,6 +115,7 @@ def test_observation_dtypes_in_space(envs, env_id):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.sim
 def test_same_seed_same_rollout(envs, env_id):
     env = envs(env_id)
     task = TASK_OF[env_id]
@@ -135,6 +138,7 @@ def test_same_seed_same_rollout(envs, env_id):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.sim
 def test_different_seed_differs(envs, env_id):
     env = envs(env_id)
     obs_a, _ = env.reset(seed=21)
@@ -145,6 +149,7 @@ def test_different_seed_differs(envs, env_id):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.sim
 def test_reset_seed_ignores_global_rngs(envs, env_id):
     env = envs(env_id)
     runs = []
@@ -202,6 +207,7 @@ def test_unknown_mode_and_bad_severity():
             FailureSpec("drop", sev)
 
 
+@pytest.mark.sim
 def test_reset_rejects_unsupported_mode(envs):
     env = envs(TASKS["push"])
     with pytest.raises(ValueError, match="topple"):
@@ -216,6 +222,7 @@ def push_episode():
     return run_episode("push", 4, None, robot="Panda", size=SIZE, audio=False)
 
 
+@pytest.mark.sim
 def test_episode_fields(push_episode):
     ep = push_episode
     assert isinstance(ep, Episode)
@@ -264,6 +271,7 @@ def test_episode_fields(push_episode):
 
 # --- depth vs mj_ray (acceptance 5) ------------------------------------------------------------------
 @pytest.mark.parametrize("size", [224, 640])
+@pytest.mark.sim
 def test_depth_matches_mj_ray(size):
     env = gym.make(TASKS["put_on"], robot="Panda", size=size, depth_noise=False).unwrapped
     try:

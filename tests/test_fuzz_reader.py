@@ -171,8 +171,28 @@ def templates(tmp_path_factory):
     return {"gen": make_generated_like_fixture(base / "gen"), "real": make_real_fixture(base / "real", n_frames=9)}
 
 
-def test_enough_distinct_corruptions():
-    assert len(CASES) >= 30
+def test_the_cases_are_at_least_30_different_corruptions(templates, tmp_path):
+    """Each case changes its template's files, and no two cases leave the same files behind."""
+    import hashlib
+
+    def tree(root: Path) -> str:
+        h = hashlib.sha256()
+        for f in sorted(p for p in root.rglob("*") if p.is_file()):
+            h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+        return h.hexdigest()
+
+    pristine = {kind: tree(t.root) for kind, t in templates.items()}
+    by_result = {}
+    for case in sorted(CASES):
+        kind, corrupt, _ = CASES[case]
+        root = tmp_path / case
+        shutil.copytree(templates[kind].root, root)
+        corrupt(root)
+        digest = tree(root)
+        assert digest != pristine[kind], f"{case} leaves the dataset unchanged"
+        assert digest not in by_result, f"{case} corrupts the dataset exactly as {by_result[digest]} does"
+        by_result[digest] = case
+    assert len(by_result) >= 30
 
 
 @pytest.mark.parametrize("case", sorted(CASES))

@@ -12,6 +12,7 @@ import pytest
 from fino_sim import FailureSpec, run_episode
 from fino_sim.config import MODES, TASKS
 
+pytestmark = pytest.mark.sim
 SEEDS = (0, 1)
 OPTS = dict(robot="Panda", render=False, audio=False)
 #: Issue 2, acceptance 4: a drop's onset within 0.5 s after the grip is lost.
