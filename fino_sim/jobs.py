@@ -114,9 +114,10 @@ class LocalBackend:
                 try:
                     result = fut.result()
                 except BrokenProcessPool:
-                    raise WorkerDied(f"a worker process died (killed, out of memory, or crashed in native code) while "
-                                     f"running job {i} of {len(jobs)} or one beside it: {jobs[i]!r}; "
-                                     f"{finished} job(s) had finished and were handed over") from None
+                    raise WorkerDied(f"a worker process died (killed, out of memory, crashed in native code, or its "
+                                     f"initializer failed: see above) while running the job {_short(jobs[i])} or "
+                                     f"one beside it; {finished} of {len(jobs)} job(s) had finished and were "
+                                     "handed over") from None
                 except Exception as e:
                     _name_job(e, i, jobs, "in a worker process (its traceback is the cause above)")
                     raise
@@ -128,9 +129,14 @@ class LocalBackend:
         pool.shutdown(wait=True)
 
 
+def _short(job, limit: int = 400) -> str:
+    text = repr(job)
+    return text if len(text) <= limit else text[:limit] + "...(cut)"
+
+
 def _name_job(error: BaseException, i: int, jobs: Sequence, where: str) -> None:
     if hasattr(error, "add_note"):      # Python >= 3.11: shown under the exception's message
-        error.add_note(f"raised by job {i} of {len(jobs)} {where}: {jobs[i]!r}")
+        error.add_note(f"raised by the job {_short(jobs[i])} (number {i} of the {len(jobs)} run) {where}")
 
 
 def _check_picklable(what: str, obj) -> None:
@@ -173,12 +179,19 @@ def _start_worker(parent_pid: int, initializer: Optional[Callable[[], None]]) ->
 
 
 def _stop(pool) -> None:
-    """Drop the pending jobs and end the workers now (their unfinished results would be discarded anyway)."""
+    """Drop the pending jobs and end the workers now (their unfinished results would be discarded anyway).
+
+    Returns once the pool's manager thread has ended too: it reaps the workers, and nothing is left
+    running (or being reaped) behind the caller's back.
+    """
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         if p.is_alive():
             p.terminate()
+    if manager is not None:
+        manager.join(_STOP_GRACE_S)
     for p in procs:
         p.join(_STOP_GRACE_S)
         if p.is_alive():   # pragma: no cover - a worker stuck in native code that ignores SIGTERM

@@ -14,8 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
-
 from fake_producer import assert_dataset_readable, dataset_snapshot, fake_episode
+
 from fino_sim.data import layout, writer
 from fino_sim.data.generate import GenerateConfig, generate
 
@@ -24,6 +24,10 @@ CONFIG = dict(tasks="pour,put_on", n=8, size=32, seed=11, twins=True, failure_ra
 _RUN = ("import json, sys; from fake_producer import slow_episode; "
         "from fino_sim.data.generate import GenerateConfig, generate; "
         "generate(GenerateConfig(**json.loads(sys.argv[1])), episode_fn=slow_episode, progress=False)")
+_CLI = ("import sys; from fake_producer import slow_episode; from fino_sim import cli; "
+        "from fino_sim.data import generate as gen; real = gen.generate; "
+        "gen.generate = lambda config, progress=True: real(config, episode_fn=slow_episode, progress=False); "
+        "sys.exit(cli.main(sys.argv[1:]))")
 
 
 class Crash(BaseException):
@@ -61,18 +65,23 @@ def _n_complete(root: Path) -> int:
     return len(list((root / layout.META_DIR).glob(f"*/*{layout.META_EXT}")))
 
 
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
+            "FAKE_EPISODE_SLEEP": "0.1"}
+
+
 def _start(root: Path, workers: int) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
-           "FAKE_EPISODE_SLEEP": "0.1"}
     cfg = json.dumps({**CONFIG, "out": str(root), "workers": workers})
-    return subprocess.Popen([sys.executable, "-c", _RUN, cfg], env=env, cwd=TESTS, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    return subprocess.Popen([sys.executable, "-c", _RUN, cfg], env=_env(), cwd=TESTS, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
 
 
 def _kill_when(proc: subprocess.Popen, root: Path, at_least: int) -> int:
     """SIGKILL ``proc`` once ``at_least`` episodes are complete; return how many were complete then."""
     while _n_complete(root) < at_least:
         if proc.poll() is not None:
-            pytest.fail(f"generate ended before it could be killed (rc {proc.returncode}): {proc.stdout.read().decode()[-2000:]}")
+            pytest.fail(f"generate ended before it could be killed (rc {proc.returncode}): "
+                        f"{proc.stdout.read().decode()[-2000:]}")
         time.sleep(0.01)
     kids = _children(proc.pid)
     proc.send_signal(signal.SIGKILL)
@@ -105,6 +114,34 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, reference):
     assert not (root / layout.STAGING_DIR).exists()
     runs = json.loads((root / layout.DATASET_FILE).read_text())["runs"]
     assert len(runs) == 4 and [r["finished"] for r in runs] == [False, False, False, True]
+
+
+def test_ctrl_c_says_how_to_resume_and_the_resumed_run_equals_an_uninterrupted_one(tmp_path, reference):
+    """SIGINT (Ctrl-C) on ``fino-sim generate`` with workers: the message, exit status 130, no worker left."""
+    from fino_sim.cli import EXIT_INTERRUPTED
+
+    root = tmp_path / "data"
+    argv = ["generate", "--task", CONFIG["tasks"], "--n", str(CONFIG["n"]), "--size", str(CONFIG["size"]),
+            "--seed", str(CONFIG["seed"]), "--twins", "--failure-rate", str(CONFIG["failure_rate"]), "--workers", "2",
+            "--no-progress", "--out", str(root)]
+    proc = subprocess.Popen([sys.executable, "-c", _CLI, *argv], env=_env(), cwd=TESTS, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    while _n_complete(root) < 3:
+        if proc.poll() is not None:
+            pytest.fail(f"generate ended before it could be interrupted (rc {proc.returncode}): "
+                        f"{proc.stderr.read()[-2000:]}")
+        time.sleep(0.01)
+    kids = _children(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXIT_INTERRUPTED, err[-2000:]
+    assert "interrupted; re-run the same command to resume" in err and "Traceback" not in err
+    assert not _wait_gone(kids), "worker processes outlived the interrupted run"
+    done = assert_dataset_readable(root)
+    assert 3 <= done < reference["planned"]
+    summary = generate(GenerateConfig(**CONFIG, out=str(root), workers=1), episode_fn=fake_episode, progress=False)
+    assert summary["kept"] == done and summary["complete"] == reference["planned"]
+    assert dataset_snapshot(root) == reference["snapshot"]
 
 
 def test_multiprocess_run_equals_in_process_run(tmp_path, reference):

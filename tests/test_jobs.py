@@ -167,7 +167,7 @@ def test_a_job_exception_keeps_its_type_and_names_the_job(workers):
         run_jobs(range(6), fail_on_three, backend=LocalBackend(workers), progress=False)
     notes = getattr(e.value, "__notes__", [])
     if sys.version_info >= (3, 11):
-        assert any("raised by job 3 of 6" in n and ": 3" in n for n in notes), notes
+        assert any("raised by the job 3 (number 3 of the 6 run)" in n for n in notes), notes
     if workers > 1:
         assert "fail_on_three" in str(e.value.__cause__)       # the worker's traceback
     assert not mp.active_children()
@@ -178,6 +178,19 @@ def test_a_dead_worker_is_an_error_not_a_hang():
     with pytest.raises(WorkerDied, match="a worker process died"):
         LocalBackend(2).run(range(6), exit_on_two, lambda i, r: None)
     assert time.monotonic() - t0 < 30 and not mp.active_children()
+
+
+def broken_init() -> None:
+    raise RuntimeError("no licence for this library")
+
+
+def test_a_failing_worker_initializer_is_an_error():
+    with pytest.raises(WorkerDied, match="initializer failed"):
+        LocalBackend(2, initializer=broken_init).run(range(4), record_job, lambda i, r: None)
+    _CALLS_HERE.clear()
+    with pytest.raises(RuntimeError, match="no licence"):
+        LocalBackend(1, initializer=broken_init).run(range(4), record_job, lambda i, r: None)
+    assert _CALLS_HERE == [] and not mp.active_children()
 
 
 def test_unpicklable_job_functions_are_refused_before_any_worker_starts():
