@@ -121,11 +121,13 @@ def dataset_key(config) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def dataset_for(spec, cache: Optional[os.PathLike] = None, progress: bool = False) -> tuple[Path, dict]:
+def dataset_for(spec, cache: Optional[os.PathLike] = None, progress: bool = False,
+                episode_fn=None) -> tuple[Path, dict]:
     """The cached dataset for ``spec`` (a --generate string, a kwargs dict or a GenerateConfig): (folder, summary).
 
     Generates what is missing (nothing, when the folder is complete) and returns generate's summary,
-    whose ``generated`` count says how many episodes were made by this call.
+    whose ``generated`` count says how many episodes were made by this call. ``episode_fn``: as for
+    :func:`~fino_sim.data.generate.generate` (default: the simulator).
     """
     from ..data.generate import GenerateConfig, generate
 
@@ -145,5 +147,5 @@ def dataset_for(spec, cache: Optional[os.PathLike] = None, progress: bool = Fals
         tmp = note.with_name(f".{note.name}.tmp")
         tmp.write_text(json.dumps({"options": config.content_dict(), "fino_sim_version": __version__}, indent=1) + "\n")
         os.replace(tmp, note)
-    summary = generate(dataclasses.replace(config, out=str(folder)), progress=progress)
+    summary = generate(dataclasses.replace(config, out=str(folder)), episode_fn=episode_fn, progress=progress)
     return folder, summary

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..data import preprocess as P
 
-__all__ = ["FinoNetDetector", "select_frames"]
+__all__ = ["FinoNetDetector", "select_frames", "observation_inputs"]
 
 
 def select_frames(depth: np.ndarray, cfg, rng: np.random.Generator) -> np.ndarray:
@@ -37,6 +37,20 @@ def select_frames(depth: np.ndarray, cfg, rng: np.random.Generator) -> np.ndarra
     else:
         first, _, last = P.three_parts(visible)
     return np.concatenate([P.draw(first, cfg.n_first, rng), P.draw(last, cfg.n_last, rng)])
+
+
+def observation_inputs(obs, frames: np.ndarray, modalities, cfg) -> dict:
+    """The network's tensors (unbatched) for frames ``frames`` of ``obs``: :func:`network_inputs` on its arrays.
+
+    Only ``modalities`` are computed (the others' keys are absent). The audio goes in as the float waveform
+    the observation holds, which ``network_inputs`` puts back on the int16 scale of the WAV it came from.
+    """
+    need = set(modalities)
+    if "audio" in need and obs.audio is None:
+        raise ValueError("this FINO-Net uses audio and the observation has none (no WAV)")
+    frames = np.asarray(frames, dtype=np.int64)
+    return P.network_inputs(obs.rgb[frames] if "rgb" in need else None, obs.depth[frames] if "depth" in need else None,
+                            obs.audio if "audio" in need else None, cfg)
 
 
 class FinoNetDetector:
@@ -75,16 +89,8 @@ class FinoNetDetector:
         }
 
     def inputs(self, obs, frames: np.ndarray) -> dict:
-        """Network input tensors (unbatched) for these frames of ``obs``, through ``network_inputs``."""
-        need = set(self.modalities)
-        if "audio" in need and obs.audio is None:
-            raise ValueError("this FINO-Net uses audio and the observation has none (no WAV)")
-        return P.network_inputs(
-            obs.rgb[frames] if "rgb" in need else None,
-            obs.depth[frames] if "depth" in need else None,
-            obs.audio if "audio" in need else None,
-            self.preprocess,
-        )
+        """Network input tensors (unbatched) for these frames of ``obs``."""
+        return observation_inputs(obs, frames, self.modalities, self.preprocess)
 
     def score(self, inputs: dict) -> float:
         torch = self._torch
