@@ -2,12 +2,15 @@
 
 A task subclass supplies small hooks: ``_bodies`` / ``_markers`` (load scene), ``_initialize``
 (per-episode randomization from the seed; it sets ``self.layout``, to which the base adds the
-gripper's ``home`` position and ``yaw0``), ``_expert`` (the scripted solver for this episode,
+gripper's ``home`` position), ``_expert`` (the scripted solver for this episode,
 failure injection included), ``_monitor`` (per-step failure-event detectors) and ``_evaluate``
-(goal check -> named booleans, final failure events).
+(goal check -> named booleans, final failure events). The task's scripted expert module comes from
+its registration (:mod:`fino_sim.tasks`) as ``self.policy``; what the episode records goes to
+``self.recorder`` (:class:`~fino_sim.envs.recorder.EpisodeRecorder`).
 """
 from __future__ import annotations
 
+import importlib
 import math
 from typing import Any
 
@@ -15,25 +18,24 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from fino_sim.config import ROBOTS, CROP_BOX, SensorConfig, check_choice, check_mode
-from fino_sim.failures import FailureSpec
-from fino_sim.policies.base import down
+from fino_sim.config import CROP_BOX, DEFAULT_ROBOT, ROBOTS, SensorConfig, check_choice, check_mode, check_task
+from fino_sim.failures import FailureSpec, Injection
+from fino_sim.policies.base import Expert, down
 from fino_sim.sensors import SAMPLE_RATE
+from fino_sim.tasks import REGISTRY
 
 from .physics import DropMonitor, runaway, touching
+from .recorder import EpisodeRecorder
 from .scene import TABLE_TOP_Z, FinoScene
 
 #: Where the working arm works (world x, y): in front of Baxter's right arm, reachable by Panda too.
 WORKSPACE = np.array([0.02, -0.15])
-#: Gripper yaw (about world z) with the fingers down: the fingers close along world y.
-ROBOT_YAW = {"Baxter": 0.0, "Panda": 0.0}
 #: Robots whose ready pose is solved by inverse kinematics rather than driven to from robosuite's
 #: default joint configuration (Panda's default already suits the tasks).
 IK_READY = {"Baxter": True, "Panda": False}
 #: Ready pose of the gripper between episodes: beside the workspace, right of the head camera's
 #: 224x224 crop, so that the first and last frames show the table and the arm enters from one edge
-#: and leaves again, as in FAILURE. (It was 27 cm further left, above the workspace's near edge:
-#: Baxter's forearm then filled 56-72 % of the crop in the first and last frames.)
+#: and leaves again, as in FAILURE.
 HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1] - 0.27, TABLE_TOP_Z + 0.2])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
@@ -58,7 +60,7 @@ class FinoTaskEnv(gym.Env):
     table_rgba = (0.93, 0.93, 0.91, 1.0)
     horizon_s = 16.0
 
-    def __init__(self, task: str | None = None, robot: str = "Baxter", size: int = 224, fps: float = 10.0,
+    def __init__(self, task: str | None = None, robot: str = DEFAULT_ROBOT, size: int = 224, fps: float = 10.0,
                  render: bool = True, depth_noise: bool = True, arm_camera: bool = False, audio: bool = True,
                  render_mode: str | None = None, mesh_fraction: float = 0.1):
         if task is not None and task != self.task_name:
@@ -67,19 +69,20 @@ class FinoTaskEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.robot = robot
-        self.yaw0 = ROBOT_YAW[robot]
+        self.policy = importlib.import_module(REGISTRY[check_task(self.task_name)].expert)
         self.sensors = SensorConfig(size=size, fps=fps, depth_noise=depth_noise, arm_camera=arm_camera, render=render,
                                     mesh_fraction=mesh_fraction)
         self.use_audio = audio
         self.render_mode = render_mode
         self.metadata = dict(self.metadata, render_fps=fps)
-        self.scene = FinoScene(robot, self._bodies(), self._markers(), (HEAD_CAM_POS, look_at(HEAD_CAM_POS, HEAD_CAM_TARGET)),
+        head_camera = (HEAD_CAM_POS, look_at(HEAD_CAM_POS, HEAD_CAM_TARGET))
+        self.scene = FinoScene(robot, self._bodies(), self._markers(), head_camera,
                                solver=self.solver, mesh_fraction=self.sensors.mesh_fraction if render else None)
         self.dt = self.scene.control_timestep
         self._setup_robot()
         self._home_robot()
         h, w = self.sensors.resolution
-        self._frame_shape = (h, w)
+        self.recorder = EpisodeRecorder((h, w))
         self._camera = None
         self._arm_camera = None
         lo = np.array([-0.5, -0.7, TABLE_TOP_Z - 0.05, -math.pi, -math.pi, -math.pi, -1.0], np.float32)
@@ -101,25 +104,30 @@ class FinoTaskEnv(gym.Env):
             obs["audio"] = spaces.Box(-1.0, 1.0, (self._audio_block,), np.float32)
         self.observation_space = spaces.Dict(obs)
         self.failure: FailureSpec | None = None
+        #: the failure the expert is told to inject (magnitude in metres), or None
+        self.to_inject: Injection | None = None
         self.expert = None
 
     # --- robot plumbing ---------------------------------------------------------------------
     def _setup_robot(self):
         r = self.scene.robots[0]
-        self._r = r
+        self._robosuite_robot = r
         m = self.scene.sim.model
-        self._arm_qpos = np.array(r._ref_joint_pos_indexes[: len(r._ref_joint_pos_indexes) // len(r.arms)] if len(r.arms) > 1 else r._ref_joint_pos_indexes)
+        joints = r._ref_joint_pos_indexes
+        self._arm_qpos = np.array(joints[: len(joints) // len(r.arms)] if len(r.arms) > 1 else joints)
         self._grip_qpos = np.array(r._ref_gripper_joint_pos_indexes["right"])
         g = r.gripper["right"]
-        finger_geoms = [m.geom_name2id(n) for k in ("left_finger", "right_finger", "left_fingerpad", "right_fingerpad")
-                        for n in g.important_geoms[k]]
-        self.finger_bodies = np.unique(m.geom_bodyid[finger_geoms])
-        self.left_finger_bodies = np.unique(m.geom_bodyid[[m.geom_name2id(n) for n in g.important_geoms["left_finger"] + g.important_geoms["left_fingerpad"]]])
-        self.right_finger_bodies = np.unique(m.geom_bodyid[[m.geom_name2id(n) for n in g.important_geoms["right_finger"] + g.important_geoms["right_fingerpad"]]])
+
+        def bodies_of(*groups) -> np.ndarray:
+            return np.unique(m.geom_bodyid[[m.geom_name2id(n) for k in groups for n in g.important_geoms[k]]])
+
+        self.finger_bodies = bodies_of("left_finger", "right_finger", "left_fingerpad", "right_fingerpad")
+        self.left_finger_bodies = bodies_of("left_finger", "left_fingerpad")
+        self.right_finger_bodies = bodies_of("right_finger", "right_fingerpad")
         robot_root = m.body_name2id(r.robot_model.root_body)
         self.robot_bodies = np.array([b for b in range(m.nbody) if self._is_descendant(m, b, robot_root)])
         self.eef_site = r.eef_site_id["right"]
-        self._fault = False
+        self._grip_forced_open = False
         split = r._action_split_indexes
         self._act_arm = slice(*split["right"])
         self._act_grip = slice(*split["right_gripper"])
@@ -128,7 +136,7 @@ class FinoTaskEnv(gym.Env):
 
     def _home_pose(self):
         """Ready pose of the gripper (position, orientation): pointing down above the workspace."""
-        return HOME, down(self.yaw0)
+        return HOME, down()
 
     def _home_robot(self, seconds: float = 3.0) -> None:
         """Bring the arm once to a ready pose (gripper above the workspace) and make that the reset
@@ -144,10 +152,10 @@ class FinoTaskEnv(gym.Env):
 
             m = self.scene.sim.model._model
             q = ready_posture(m, d._data, self._arm_qpos, self.eef_site, home, target,
-                              self._r.init_qpos[: len(self._arm_qpos)], set(self.robot_bodies.tolist()))
-            init = np.array(self._r.init_qpos, float)
+                              self._robosuite_robot.init_qpos[: len(self._arm_qpos)], set(self.robot_bodies.tolist()))
+            init = np.array(self._robosuite_robot.init_qpos, float)
             init[: len(q)] = q
-            self._r.init_qpos = init
+            self._robosuite_robot.init_qpos = init
             self.scene.reset()
             seconds = 1.5
         p0 = self.eef_pos()
@@ -159,7 +167,7 @@ class FinoTaskEnv(gym.Env):
             a = min(1.0, k / (0.6 * n))
             act = np.concatenate([p0 + (home - p0) * a, slerp(a).as_rotvec(), [-1.0]])
             self.scene.advance(self._full_action(act))
-        self._r.init_qpos = d.qpos[self._r._ref_joint_pos_indexes].copy()
+        self._robosuite_robot.init_qpos = d.qpos[self._robosuite_robot._ref_joint_pos_indexes].copy()
 
     @staticmethod
     def _is_descendant(m, b, root) -> bool:
@@ -179,7 +187,7 @@ class FinoTaskEnv(gym.Env):
     def _full_action(self, action: np.ndarray) -> np.ndarray:
         a = np.zeros(self.scene.action_dim)
         a[self._act_arm] = action[:6]
-        a[self._act_grip] = -1.0 if self._fault else action[6]
+        a[self._act_grip] = -1.0 if self._grip_forced_open else action[6]
         if self._act_left is not None:
             a[self._act_left] = self._left_park
             a[self._act_left_grip] = -1.0
@@ -221,22 +229,22 @@ class FinoTaskEnv(gym.Env):
         sim = self.scene.sim
         sim.data.time = 0.0  # the episode clock: frames, events, phases and audio all start here
         self.events: list[dict] = []
-        self.injection = None
+        self.injection = None  # what is recorded: the spec, its magnitude in cm and when it started
         if failure is not None:
-            self.injection = {"mode": failure.mode, "severity": failure.severity, **failure.magnitude(self.task_name), "start": None}
+            self.injection = {"mode": failure.mode, "severity": failure.severity, **failure.magnitude(self.task_name),
+                              "start": None}
+        self.to_inject = Injection.of(failure, self.task_name)
         self.randomization = self._randomize_common(rng)
         self.randomization.update(self._initialize(rng))
         sim.forward()
         self._left_park = self._left_park_pose() if self._act_left is not None else None
-        self.layout.update(home=self.eef_pos(), yaw0=self.yaw0)  # every expert starts and ends here
+        self.layout.update(home=self.eef_pos())  # every expert starts and ends here
         self.expert = self._expert(rng)
         self._obs_rng = np.random.default_rng(int(rng.integers(2**63)))
         self._next_frame = 0.0
-        self.frames, self.depths, self.arm_frames, self.stamps = [], [], [], []
-        self.proprio_log, self.action_log, self.step_times = [], [], []
+        self.recorder.clear(self.expert.stage_log)
         self.invalid_reason = None
         self.done = False
-        self.audio_result = None
         self._start_sensors(rng)
         self._start_audio(np.random.default_rng(int(rng.integers(2**63))))
         self._capture(force=True)
@@ -250,9 +258,7 @@ class FinoTaskEnv(gym.Env):
             raise RuntimeError("step() called after the episode ended; call reset()")
         self.scene.advance(self._full_action(action))
         t = self.time
-        self.action_log.append(action.copy())
-        self.proprio_log.append(self._proprio())
-        self.step_times.append(t)
+        self.recorder.step(t, action, self._proprio())
         self._after_step(t)
         reason = runaway(self.scene.sim.data)
         if reason is not None:
@@ -272,7 +278,8 @@ class FinoTaskEnv(gym.Env):
         return self._obs(), reward, terminated, truncated, info
 
     def render(self):
-        return self.frames[-1] if self.frames else np.zeros((*self._frame_shape, 3), np.uint8)
+        frames = self.recorder.rgb
+        return frames[-1] if frames else np.zeros((*self.recorder.frame_shape, 3), np.uint8)
 
     def close(self):
         for cam in (self._camera, self._arm_camera):
@@ -291,9 +298,13 @@ class FinoTaskEnv(gym.Env):
                 self._grip_fault(True)
         return a
 
+    def _play(self, waypoints) -> Expert:
+        """The scripted expert playing ``waypoints`` from the gripper's current pose."""
+        return Expert(waypoints, self.eef_pos(), self.eef_rot(), self.dt)
+
     def _grip_fault(self, on: bool) -> None:
         """Drop injection: the gripper hardware opens while the program still commands it closed."""
-        self._fault = on
+        self._grip_forced_open = on
 
     @property
     def time(self) -> float:
@@ -341,7 +352,7 @@ class FinoTaskEnv(gym.Env):
 
     def _left_park_pose(self):
         d = self.scene.sim.data
-        r = self._r
+        r = self._robosuite_robot
         site = r.eef_site_id["left"]
         from scipy.spatial.transform import Rotation
         pos = d.site_xpos[site].copy()
@@ -359,7 +370,7 @@ class FinoTaskEnv(gym.Env):
         if self.sensors.render and self._camera is None:
             from fino_sim.sensors.camera import RGBDCamera
             m, d = self.scene.sim.model._model, self.scene.sim.data._data
-            h, w = self._frame_shape
+            h, w = self.recorder.frame_shape
             crop = None if self.sensors.size == 640 else CROP_BOX
             self._camera = RGBDCamera(m, d, "head", h, w, crop=crop, noise=self.sensors.depth_noise)
             if self.sensors.arm_camera:
@@ -371,7 +382,8 @@ class FinoTaskEnv(gym.Env):
     def _arm_camera_name(self) -> str:
         m = self.scene.sim.model
         names = [m.camera_id2name(i) for i in range(m.ncam)]
-        hand = [n for n in names if n and "right" in n and "eye_in_hand" in n] or [n for n in names if n and "eye_in_hand" in n]
+        wrist = [n for n in names if n and "eye_in_hand" in n]
+        hand = [n for n in wrist if "right" in n] or wrist
         if not hand:
             raise ValueError(f"robot {self.robot} has no wrist camera; cameras: {names}")
         return hand[0]
@@ -381,14 +393,15 @@ class FinoTaskEnv(gym.Env):
         if not force and t + 1e-9 < self._next_frame:
             return
         self._next_frame += 1.0 / self.sensors.fps
-        self.stamps.append(t)
+        rec = self.recorder
+        rec.stamps.append(t)
         if self._camera is None:
             return
         rgb, depth = self._camera.render(self._obs_rng if self.sensors.depth_noise else None)
-        self.frames.append(rgb)
-        self.depths.append(depth)
+        rec.rgb.append(rgb)
+        rec.depth.append(depth)
         if self._arm_camera is not None:
-            self.arm_frames.append(self._arm_camera.render(None)[0])
+            rec.arm_rgb.append(self._arm_camera.render(None)[0])
 
     def _body_materials(self) -> dict[int, str]:
         """Sounding bodies: the table top, every task object (its BodySpec material), the robot."""
@@ -414,7 +427,7 @@ class FinoTaskEnv(gym.Env):
         self._contacts.prime(self.scene.sim.data)
         self._robot_sound = RobotSoundLog()
         self.scene.substep_hook = lambda: self._contacts.record(self.scene.sim.data)
-        r = self._r
+        r = self._robosuite_robot
         n_arm = len(self._arm_qpos)
         self._arm_qvel = np.array(r._ref_joint_vel_indexes[:n_arm])
         self._grip_qvel = np.array(r._ref_gripper_joint_vel_indexes["right"])
@@ -431,18 +444,19 @@ class FinoTaskEnv(gym.Env):
         if not self.use_audio or self.invalid_reason is not None:
             return
         audio, events, info = self._audio_stream.finish(self.time)
-        self.audio_result = (audio, events)
+        self.recorder.audio, self.recorder.audio_events = audio, events
         self.randomization["audio"] = {k: v for k, v in info.items() if isinstance(v, (int, float, str, list, dict))}
 
     def _obs(self) -> dict:
-        h, w = self._frame_shape
+        rec = self.recorder
+        h, w = rec.frame_shape
         obs = {
-            "rgb": self.frames[-1].copy() if self.frames else np.zeros((h, w, 3), np.uint8),
-            "depth": self.depths[-1].copy() if self.depths else np.zeros((h, w), np.uint16),
+            "rgb": rec.rgb[-1].copy() if rec.rgb else np.zeros((h, w, 3), np.uint8),
+            "depth": rec.depth[-1].copy() if rec.depth else np.zeros((h, w), np.uint16),
             "proprio": self._proprio(),
         }
         if self.sensors.arm_camera:
-            obs["arm_rgb"] = self.arm_frames[-1].copy() if self.arm_frames else np.zeros((h, w, 3), np.uint8)
+            obs["arm_rgb"] = rec.arm_rgb[-1].copy() if rec.arm_rgb else np.zeros((h, w, 3), np.uint8)
         if self.use_audio:
             obs["audio"] = self._audio_last.copy()
         return obs
@@ -480,13 +494,14 @@ class FinoTaskEnv(gym.Env):
 
     def _rest_time(self, settle) -> float:
         """When an object ended where it is: its last motion, or the robot's release if later."""
-        release = [t for t, stage, _ in self.expert.stage_log if stage == "release"]
+        release = [t for t, stage, _ in self.recorder.stages if stage == "release"]
         return round(max(settle.last_motion, release[0] if release else 0.0), 4)
 
     def _drop_update(self, monitor: DropMonitor, name: str, t: float, carried=()) -> None:
         held, other = self._finger_contact(monitor.body, carried)
         n_before = len(monitor.events)
-        closed = bool(self.action_log and self.action_log[-1][6] > 0)
+        actions = self.recorder.actions
+        closed = bool(actions and actions[-1][6] > 0)
         monitor.update(t, self.scene.body_pos(name)[2], held, other, closed)
         if len(monitor.events) > n_before:
             self.events.append(monitor.events[-1] | {"body": name})

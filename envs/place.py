@@ -4,9 +4,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fino_sim.policies import place as expert
-from fino_sim.policies.base import Expert
-
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, DropMonitor, SettleTracker, tilt_deg
 from .scene import TABLE_TOP_Z, box, marker
@@ -22,7 +19,8 @@ class PickPlaceEnv(FinoTaskEnv):
     to the blue cube.
 
     **Randomization (per seed).** Workspace offset (±2 cm), each cube's position (±1 cm) and yaw
-    (±15°), cube size (2.8–3.2 cm; Baxter's parallel gripper opens to ~3.7 cm), mass (40–90 g), friction (0.7–1.1), colour jitter; expert
+    (±15°), cube size (2.8–3.2 cm; Baxter's parallel gripper opens to ~3.7 cm), mass (40–90 g), friction
+    (0.7–1.1), colour jitter; expert
     speeds, approach and carry heights; lighting, table tint and a small camera jitter.
 
     **Success.** The cube rests upright within 3 cm of the target and the other cubes moved less
@@ -75,13 +73,13 @@ class PickPlaceEnv(FinoTaskEnv):
         return rand
 
     def _expert(self, rng):
-        self.params = expert.sample_params(rng)
+        self.params = self.policy.sample_params(rng)
         self.layout["pick"] = self.scene.body_pos("pick")
-        wps = expert.plan(self.layout, self.params, self.injection)
+        wps = self.policy.plan(self.layout, self.params, self.to_inject)
         self._drop = DropMonitor(self.scene.body_ids["pick"])
         self._others = [DisplacementMonitor(n, self.scene.body_pos(n)) for n in ("row0", "row1")]
         self._settle = SettleTracker()
-        return Expert(wps, self.eef_pos(), self.eef_rot(), self.dt)
+        return self._play(wps)
 
     def _monitor(self, t):
         self._drop_update(self._drop, "pick", t)
@@ -98,7 +96,8 @@ class PickPlaceEnv(FinoTaskEnv):
         events = []
         disturbed = [m for m in self._others if m.max_disp > 0.02 or m.max_tilt > 20]
         for m in disturbed:
-            events.append({"time": m.first_move, "type": "collision", "body": m.name, "displacement_m": round(m.max_disp, 4)})
+            events.append({"time": m.first_move, "type": "collision", "body": m.name,
+                           "displacement_m": round(m.max_disp, 4)})
         if off > 0.03 or not on_table:
             events.append({"time": self._rest_time(self._settle), "type": "mislocalization", "offset_m": round(off, 4)})
         goal = {"on_target": off <= 0.03, "on_table": on_table, "upright": bool(upright), "released": not held,

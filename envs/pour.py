@@ -4,9 +4,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fino_sim.policies import pour as expert
-from fino_sim.policies.base import Expert
-
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, DropMonitor
 from .scene import LUG_Z, TABLE_TOP_Z, bead, cup
@@ -82,17 +79,17 @@ class PourEnv(FinoTaskEnv):
 
     def _initialize(self, rng):
         m = self.scene.sim.model._model
-        # Top grip: the layout is turned by the gripper yaw, so that the fingers close across the tab
-        # and the tilt axis is perpendicular to them. Side grip: the cup is turned towards -y.
-        turn = Rotation.from_rotvec([0.0, 0.0, self.yaw0 if self.style == "top" else 0.0])
+        # Both grips pour towards -y, the target cup beside the source: the top grip's fingers close
+        # across the tab (along world y) and the cup tilts about world x; the side grip turns it
+        # about the gripper's approach axis (+x).
         c = WORKSPACE + POUR_CENTRE[self.style] + rng.uniform(-0.01, 0.01, 2)
         if self.style == "top":
-            src_xy = c + turn.apply([0.0, 0.02, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
-            dst_xy = c + turn.apply([0.0, -0.13, 0.0])[:2] + rng.uniform(-0.01, 0.01, 2)
-        else:  # side grip: the target cup beside the source at -y
+            src_xy = c + [0.0, 0.02] + rng.uniform(-0.01, 0.01, 2)
+            dst_xy = c + [0.0, -0.13] + rng.uniform(-0.01, 0.01, 2)
+        else:
             src_xy = c + [0.0, 0.06] + rng.uniform(-0.01, 0.01, 2)
             dst_xy = c + [0.0, -0.07] + rng.uniform(-0.01, 0.01, 2)
-        self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005], turn.as_quat(scalar_first=True))
+        self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005])
         self.scene.set_pose("dst", np.r_[dst_xy, TABLE_TOP_Z + DST_H / 2 + 0.0005])
         for name, base in (("src", (0.8, 0.1, 0.1)), ("dst", (0.75, 0.08, 0.1))):
             b = self.scene.body_ids[name]
@@ -122,8 +119,7 @@ class PourEnv(FinoTaskEnv):
         self.bead_ids = np.array([self.scene.body_ids[f"bead{i}"] for i in range(n)])
         self.bead_radius = radius
         self.layout = {
-            "tab": np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2] + turn.apply(TAB),
-            "turn": turn,
+            "tab": np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2] + TAB,
             "target": np.r_[dst_xy, TABLE_TOP_Z],
             "target_rim": TABLE_TOP_Z + DST_H,
             "grip_to_bottom": (GRIP_SIDE[2] if self.style == "side" else TAB[2]) + SRC_H / 2,
@@ -131,23 +127,24 @@ class PourEnv(FinoTaskEnv):
             "app": np.array([1.0, 0.0, 0.0]),
             "side_rot": R_SIDE,
             "lip_rel": LIP - GRIP_SIDE,
-            "roll_sign": 1.0,  # turning about +x by a positive angle brings the mouth to -y (wrist roll towards mid-range)
-            "away": turn.apply([1.0, 0.0, 0.0])[:2],
+            # turning about +x by a positive angle brings the mouth to -y (the wrist rolls towards mid-range)
+            "roll_sign": 1.0,
+            "away": np.array([1.0, 0.0]),  # top grip: a spill moves the pour along the tilt axis
         }
         return {"beads": n, "bead_radius_m": round(float(radius), 5), "bead_mass_kg": round(float(bead_mass), 5),
                 "src_xy": [round(float(v), 4) for v in src_xy], "dst_xy": [round(float(v), 4) for v in dst_xy]}
 
     def _expert(self, rng):
-        self.params = expert.sample_params(rng)
-        self.layout["lip_vec"] = self.layout["turn"].apply(LIP - TAB)
+        self.params = self.policy.sample_params(rng)
+        self.layout["lip_vec"] = LIP - TAB
         self._drop = DropMonitor(self.scene.body_ids["src"])
         self._dst = DisplacementMonitor("dst", self.scene.body_pos("dst"))
         self._first_on_table = None
-        plan = expert.plan_side if self.style == "side" else expert.plan
-        return Expert(plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
+        plan = self.policy.plan_side if self.style == "side" else self.policy.plan
+        return self._play(plan(self.layout, self.params, self.to_inject))
 
     def _rest_time_pour(self) -> float:
-        untilt = [t for t, stage, _ in self.expert.stage_log if stage == "untilt"]
+        untilt = [t for t, stage, _ in self.recorder.stages if stage == "untilt"]
         return round(untilt[0] if untilt else self.time, 4)
 
     def _beads_out(self) -> np.ndarray:
@@ -194,7 +191,8 @@ def _bead_grid(n: int, r_max: float, radius: float) -> np.ndarray:
     """Bead centres in loose layers inside a cylinder of radius ``r_max`` (cup frame, z from the floor)."""
     step = 2 * radius + 0.0012
     k = int(np.ceil(r_max / step))
-    layer = [(x, y) for x in np.arange(-k, k + 1) * step for y in np.arange(-k, k + 1) * step if x * x + y * y <= r_max ** 2]
+    grid = np.arange(-k, k + 1) * step
+    layer = [(x, y) for x in grid for y in grid if x * x + y * y <= r_max ** 2]
     pts = []
     z = radius
     while len(pts) < n:

@@ -3,9 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from fino_sim.policies import push as expert
-from fino_sim.policies.base import Expert
-
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, SettleTracker, tilt_deg
 from .scene import TABLE_TOP_Z, box, marker
@@ -39,12 +36,15 @@ class PushEnv(FinoTaskEnv):
 
     def _bodies(self):
         return [
-            box("box", (0.03, 0.05, 0.06), 0.18, rgba=(0.9, 0.7, 0.1, 1), material="cardboard", friction=0.4, pos=(0.3, 0.6, 0.9)),
-            box("block", (0.022, 0.022, 0.03), 0.12, rgba=(0.2, 0.4, 0.8, 1), material="wood", friction=0.6, pos=(0.5, 0.6, 0.9)),
+            box("box", (0.03, 0.05, 0.06), 0.18, rgba=(0.9, 0.7, 0.1, 1), material="cardboard", friction=0.4,
+                pos=(0.3, 0.6, 0.9)),
+            box("block", (0.022, 0.022, 0.03), 0.12, rgba=(0.2, 0.4, 0.8, 1), material="wood", friction=0.6,
+                pos=(0.5, 0.6, 0.9)),
         ]
 
     def _markers(self):
-        return [marker("target_mark", (TARGET_RADIUS, TARGET_RADIUS), (0.0, 0.0, TABLE_TOP_Z + 0.0006), rgba=(0.2, 0.7, 0.3, 1))]
+        return [marker("target_mark", (TARGET_RADIUS, TARGET_RADIUS), (0.0, 0.0, TABLE_TOP_Z + 0.0006),
+                       rgba=(0.2, 0.7, 0.3, 1))]
 
     def _initialize(self, rng):
         c = WORKSPACE + rng.uniform(-0.015, 0.015, 2)
@@ -58,8 +58,8 @@ class PushEnv(FinoTaskEnv):
         target = np.r_[start[0] + dist, start[1], TABLE_TOP_Z]
         side = 1.0 if rng.random() < 0.5 else -1.0
         lateral = 0.11 + rng.uniform(0, 0.02)
-        if self.injection and self.injection["mode"] == "collision":
-            lateral = self.injection["value"] / 100.0
+        if self.to_inject and self.to_inject.mode == "collision":
+            lateral = self.to_inject.value_m
         block_xy = np.r_[target[0] + half[0] - 0.01, start[1] + side * lateral]
         self.scene.set_pose("box", start)
         self.scene.set_pose("block", np.r_[block_xy, TABLE_TOP_Z + 0.03])
@@ -69,15 +69,16 @@ class PushEnv(FinoTaskEnv):
                        "table_z": TABLE_TOP_Z}
         return {"box_half_m": [round(float(v), 4) for v in half], "box_mass_kg": round(float(mass), 4),
                 "box_friction": round(float(fr), 3), "push_distance_m": round(float(dist), 4),
-                "block_xy": [round(float(v), 4) for v in block_xy], "target_xy": [round(float(v), 4) for v in target[:2]]}
+                "block_xy": [round(float(v), 4) for v in block_xy],
+                "target_xy": [round(float(v), 4) for v in target[:2]]}
 
     def _expert(self, rng):
-        self.params = expert.sample_params(rng)
+        self.params = self.policy.sample_params(rng)
         self._block = DisplacementMonitor("block", self.scene.body_pos("block"))
         self._settle = SettleTracker()
         self._tip_start = None
         self._max_tilt = 0.0
-        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
+        return self._play(self.policy.plan(self.layout, self.params, self.to_inject))
 
     def _monitor(self, t):
         self._block.update(t, self.scene.body_pos("block"), self.scene.body_xmat("block"))
@@ -101,6 +102,7 @@ class PushEnv(FinoTaskEnv):
             events.append({"time": self._block.first_move, "type": "collision", "body": "block",
                            "displacement_m": round(self._block.max_disp, 4)})
         if not toppled and off > TARGET_RADIUS:
-            events.append({"time": round(self._settle.last_motion, 4), "type": "mislocalization", "offset_m": round(off, 4)})
+            events.append({"time": round(self._settle.last_motion, 4), "type": "mislocalization",
+                           "offset_m": round(off, 4)})
         goal = {"in_target": off <= TARGET_RADIUS, "upright": tilt < 20, "block_undisturbed": not hit}
         return goal, events

@@ -3,9 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from fino_sim.policies import put_in as expert
-from fino_sim.policies.base import Expert
-
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, DropMonitor, SettleTracker
 from .put_on import _quat
@@ -18,7 +15,7 @@ COLOURS = {"pick": (0.85, 0.1, 0.1), "heap0": (0.1, 0.6, 0.2), "heap1": (0.15, 0
            "heap3": (0.6, 0.2, 0.7)}
 
 
-class PlaceInEnv(FinoTaskEnv):
+class PutInEnv(FinoTaskEnv):
     """Put a cube into a small container already heaped with other cubes.
 
     **Task.** A red cube lies on the table; a small open box (9 x 9 cm inside, 4.5 cm walls)
@@ -44,7 +41,8 @@ class PlaceInEnv(FinoTaskEnv):
     def _bodies(self):
         return [
             box("pick", (0.015,) * 3, 0.06, rgba=(*COLOURS["pick"], 1), material="wood", pos=(0.3, 0.6, 0.9)),
-            container("bin", INNER, WALL_H, 0.25, rgba=(0.55, 0.55, 0.6, 1), material="hard_plastic", pos=(0.5, 0.8, 0.9)),
+            container("bin", INNER, WALL_H, 0.25, rgba=(0.55, 0.55, 0.6, 1), material="hard_plastic",
+                      pos=(0.5, 0.8, 0.9)),
         ] + [box(n, (0.015,) * 3, 0.05, rgba=(*COLOURS[n], 1), material="wood", pos=(0.3 + 0.05 * i, 1.0, 0.9))
              for i, n in enumerate(HEAP)]
 
@@ -87,12 +85,12 @@ class PlaceInEnv(FinoTaskEnv):
         self.layout["pick"] = self.scene.body_pos("pick")
         from scipy.spatial.transform import Rotation
         self.layout["yaw"] = float(Rotation.from_matrix(self.scene.body_xmat("pick")).as_euler("xyz")[2])
-        self.params = expert.sample_params(rng)
+        self.params = self.policy.sample_params(rng)
         self._drop = DropMonitor(self.scene.body_ids["pick"])
         self._bin = DisplacementMonitor("bin", self.scene.body_pos("bin"))
         self._settle = SettleTracker()
         self._escaped = {}
-        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
+        return self._play(self.policy.plan(self.layout, self.params, self.to_inject))
 
     def _inside(self, pos) -> bool:
         rel = pos[:2] - self.scene.body_pos("bin")[:2]

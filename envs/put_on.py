@@ -4,9 +4,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fino_sim.policies import put_on as expert
-from fino_sim.policies.base import Expert
-
 from .base import WORKSPACE, FinoTaskEnv
 from .physics import DisplacementMonitor, DropMonitor, SettleTracker, tilt_deg
 from .scene import TABLE_TOP_Z, box
@@ -77,7 +74,7 @@ class PutOnEnv(FinoTaskEnv):
 
     def _expert(self, rng):
         self.layout["pick"] = self.scene.body_pos("pick")
-        self.params = expert.sample_params(rng)
+        self.params = self.policy.sample_params(rng)
         self._drop = DropMonitor(self.scene.body_ids["pick"])
         self._tower = [DisplacementMonitor(n, self.scene.body_pos(n), onset_m=0.004) for n in self.tower]
         self._settle = SettleTracker()
@@ -87,7 +84,7 @@ class PutOnEnv(FinoTaskEnv):
         self._fallen = None       # when a piece had dropped FALLEN_M below its rest height
         self._tower_z0 = {n: self.scene.body_pos(n)[2] for n in self.tower}
         self._prev_z = None       # (t, heights) of the pieces at the previous control step
-        return Expert(expert.plan(self.layout, self.params, self.injection), self.eef_pos(), self.eef_rot(), self.dt)
+        return self._play(self.policy.plan(self.layout, self.params, self.to_inject))
 
     def _monitor(self, t):
         self._drop_update(self._drop, "pick", t)
@@ -95,7 +92,7 @@ class PutOnEnv(FinoTaskEnv):
         self._settle.update(t, pos, self.dt)
         for mon in self._tower:
             mon.update(t, self.scene.body_pos(mon.name), self.scene.body_xmat(mon.name))
-        releasing = any(stage == "release" for _, stage, _ in self.expert.stage_log)
+        releasing = any(stage == "release" for _, stage, _ in self.recorder.stages)
         if self._drop.held:
             self._last_held = (t, pos)
         elif self._placed is None and releasing and self._last_held is not None:
@@ -125,7 +122,8 @@ class PutOnEnv(FinoTaskEnv):
         before = [m for m in moved if t_place is None or m.first_move < t_place]
         after = [m for m in moved if m not in before]
         for m in before:
-            events.append({"time": m.first_move, "type": "collision", "body": m.name, "displacement_m": round(m.max_disp, 4)})
+            events.append({"time": m.first_move, "type": "collision", "body": m.name,
+                           "displacement_m": round(m.max_disp, 4)})
         if self._placed is not None and (self._fall is not None or after):
             # onset: a piece visibly fell (the structure came down, its pieces land right after),
             # else the first slip or motion of the structure
@@ -133,8 +131,10 @@ class PutOnEnv(FinoTaskEnv):
                 [x for x in [self._fall] + [m.first_move for m in after] if x is not None])
             events.append({"time": t, "type": "collapse", "axis_offset_m": round(axis_off, 4)})
         elif not on_top and not before and not self._drop.events:
-            events.append({"time": self._rest_time(self._settle), "type": "mislocalization", "axis_offset_m": round(axis_off, 4)})
-        goal = {"on_top": bool(on_top), "upright": tilt_deg(self.scene.body_xmat("pick")) < 20, "tower_intact": not moved}
+            events.append({"time": self._rest_time(self._settle), "type": "mislocalization",
+                           "axis_offset_m": round(axis_off, 4)})
+        upright = tilt_deg(self.scene.body_xmat("pick")) < 20
+        goal = {"on_top": bool(on_top), "upright": upright, "tower_intact": not moved}
         return goal, events
 
 

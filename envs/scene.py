@@ -14,17 +14,20 @@ from dataclasses import dataclass
 import numpy as np
 
 import fino_sim  # noqa: F401  (selects headless EGL before MuJoCo loads)
-from fino_sim.validate import quiet_robosuite_logs
+from fino_sim._logging import quiet_robosuite_logs
 
 from .meshes import decimate_visual_meshes
 
 quiet_robosuite_logs()
 from robosuite.controllers import load_composite_controller_config  # noqa: E402
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
-from robosuite.models.arenas import TableArena
-from robosuite.models.tasks import ManipulationTask
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
+from robosuite.models.arenas import TableArena  # noqa: E402
+from robosuite.models.tasks import ManipulationTask  # noqa: E402
 
-TABLE_TOP_Z = 0.8  # robosuite TableArena with table_offset z = 0.8
+#: The table: full size (x, y, thickness) in metres, and the height of its top (robosuite's
+#: TableArena at ``table_offset`` z).
+TABLE_FULL_SIZE = (0.8, 1.2, 0.05)
+TABLE_TOP_Z = 0.8
 
 
 @dataclass
@@ -61,7 +64,10 @@ class BodySpec:
         lo = np.full(3, np.inf)
         hi = np.full(3, -np.inf)
         for p in self.parts:
-            half = np.array(p.size if p.type == "box" else (p.size[0], p.size[0], p.size[-1] if p.type == "cylinder" else p.size[0]), float)
+            if p.type == "box":
+                half = np.array(p.size, float)
+            else:
+                half = np.array((p.size[0], p.size[0], p.size[-1] if p.type == "cylinder" else p.size[0]), float)
             if p.type == "sphere":
                 half = np.full(3, p.size[0])
             c = np.array(p.pos, float)
@@ -191,8 +197,10 @@ class FinoScene(ManipulationEnv):
     # robosuite hooks ---------------------------------------------------------------------
     def _load_model(self):
         super()._load_model()
-        self.robots[0].robot_model.set_base_xpos(self.robots[0].robot_model.base_xpos_offset["table"](0.8))
-        arena = TableArena(table_full_size=(0.8, 1.2, 0.05), table_friction=(0.9, 0.005, 0.0001),
+        # robosuite places each robot's base behind a table of this length (x)
+        robot_model = self.robots[0].robot_model
+        robot_model.set_base_xpos(robot_model.base_xpos_offset["table"](TABLE_FULL_SIZE[0]))
+        arena = TableArena(table_full_size=TABLE_FULL_SIZE, table_friction=(0.9, 0.005, 0.0001),
                            table_offset=(0, 0, TABLE_TOP_Z))
         arena.set_origin([0, 0, 0])
         pos, xyaxes = self._head_camera

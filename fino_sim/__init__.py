@@ -6,7 +6,8 @@ The public names are imported lazily so that ``import fino_sim`` stays cheap.
 import os as _os
 
 _os.environ.setdefault("MUJOCO_GL", "egl")
-_os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"] if _os.environ["MUJOCO_GL"] in ("egl", "osmesa") else "egl")
+_os.environ.setdefault("PYOPENGL_PLATFORM",
+                       _os.environ["MUJOCO_GL"] if _os.environ["MUJOCO_GL"] in ("egl", "osmesa") else "egl")
 
 __version__ = "0.1.0"
 

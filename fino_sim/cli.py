@@ -12,7 +12,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Optional, Sequence
 
-from .validate import quiet_robosuite_logs
+from ._logging import quiet_robosuite_logs
 
 PROG = "fino-sim"
 EXIT_USAGE = 2

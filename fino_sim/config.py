@@ -1,30 +1,21 @@
 """Names shared by every stage: tasks, failure modes, robots, and the sensor defaults."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-#: Short task names (FAILURE's action folders) -> Gymnasium ids.
-TASKS: dict[str, str] = {
-    "push": "fino_sim/Push-v0",
-    "place": "fino_sim/PickPlace-v0",
-    "pour": "fino_sim/Pour-v0",
-    "put_in": "fino_sim/PlaceIn-v0",
-    "put_on": "fino_sim/PutOn-v0",
-}
+from .tasks import FAILURE_TYPES as FAILURE_TYPES  # every failure type a detector can report
+from .tasks import REGISTRY
 
-#: Supported failure modes per task, and the failure type each mode aims at.
-MODES: dict[str, dict[str, str]] = {
-    "push": {"mislocalize": "mislocalization", "collision": "collision", "topple": "topple"},
-    "place": {"drop": "drop", "collision": "collision", "mislocalize": "mislocalization"},
-    "pour": {"spill": "spill", "drop": "drop", "collision": "collision"},
-    "put_in": {"mislocalize": "mislocalization", "drop": "drop", "collision": "collision"},
-    "put_on": {"collapse": "collapse", "drop": "drop", "collision": "collision"},
-}
+#: Short task names (FAILURE's action folders) -> Gymnasium ids, from the task registry.
+TASKS: dict[str, str] = {name: task.env_id for name, task in REGISTRY.items()}
 
-#: Every failure type a detector can report.
-FAILURE_TYPES = ("drop", "collision", "topple", "collapse", "spill", "mislocalization")
+#: Supported failure modes per task, and the failure type each mode aims at, from the task registry.
+MODES: dict[str, dict[str, str]] = {name: {m: mode.aims for m, mode in task.modes.items()}
+                                    for name, task in REGISTRY.items()}
 
 ROBOTS = ("Baxter", "Panda")
+#: The robot every entry point uses unless told otherwise (FAILURE was recorded on a Baxter).
+DEFAULT_ROBOT = "Baxter"
 
 #: FAILURE's crop box (left, top, right, bottom) of the 640x480 head frame.
 CROP_BOX = (220, 160, 444, 384)
@@ -70,7 +61,8 @@ class SensorConfig:
 
     def __post_init__(self):
         if self.size not in (224, 640) and not (16 <= int(self.size) <= 224):
-            raise ValueError(f"size must be 224 (FAILURE crop), 640 (full 640x480 frame) or 16..224 for low-res tests, got {self.size!r}")
+            raise ValueError(f"size must be 224 (FAILURE crop), 640 (full 640x480 frame) or 16..224 for low-res tests, "
+                             f"got {self.size!r}")
         if not (0 < float(self.fps) <= 20):
             raise ValueError(f"fps must be in (0, 20] (the control rate is 20 Hz), got {self.fps!r}")
         if not (0 < float(self.mesh_fraction) <= 1):
@@ -81,19 +73,3 @@ class SensorConfig:
         """(height, width) of the rendered frame."""
         return (480, 640) if self.size == 640 else (int(self.size), int(self.size))
 
-
-@dataclass
-class EpisodeConfig:
-    """Everything that defines one episode besides the seed and the failure spec."""
-
-    task: str = "push"
-    robot: str = "Baxter"
-    sensors: SensorConfig = field(default_factory=SensorConfig)
-    audio: bool = True
-    control_freq: int = 20
-
-    def __post_init__(self):
-        check_task(self.task)
-        check_choice("robot", self.robot, ROBOTS)
-        if isinstance(self.sensors, dict):
-            self.sensors = SensorConfig(**self.sensors)

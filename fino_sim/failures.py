@@ -5,29 +5,19 @@ import math
 from dataclasses import asdict, dataclass
 
 from .config import MODES, check_mode
+from .tasks import REGISTRY
 
 _ALL_MODES = sorted({m for modes in MODES.values() for m in modes})
 
-#: (task, mode) -> (parameter, unit, value at severity 0, value at severity 1).
-#: Severity maps linearly between the two; the numbers are chosen so that 1.0 fails reliably
-#: and small severities are near misses (see README, validation table).
+#: (task, mode) -> (parameter, unit, value at severity 0, value at severity 1), from the task registry.
+#: Severity maps linearly between the two.
 MAGNITUDES: dict[tuple[str, str], tuple[str, str, float, float]] = {
-    ("push", "mislocalize"): ("target overshoot", "cm", 1.0, 9.0),
-    ("push", "collision"): ("obstacle offset from push path", "cm", 9.0, 0.0),
-    ("push", "topple"): ("contact height above table", "cm", 4.0, 11.0),
-    ("place", "drop"): ("height at which the grip fails", "cm", 3.0, 12.0),
-    ("place", "collision"): ("carry height above cube tops", "cm", 4.0, -2.0),
-    ("place", "mislocalize"): ("placement offset", "cm", 1.0, 8.0),
-    ("pour", "spill"): ("pour offset from target cup", "cm", 2.0, 12.0),
-    ("pour", "drop"): ("height at which the grip fails", "cm", 3.0, 12.0),
-    ("pour", "collision"): ("carry height above target cup rim", "cm", 4.0, -4.0),
-    ("put_in", "mislocalize"): ("placement offset from container", "cm", 1.0, 9.0),
-    ("put_in", "drop"): ("height at which the grip fails", "cm", 3.0, 12.0),
-    ("put_in", "collision"): ("carry height above container rim", "cm", 4.0, -3.0),
-    ("put_on", "collapse"): ("placement offset from tower axis", "cm", 0.5, 2.4),
-    ("put_on", "drop"): ("height at which the grip fails", "cm", 3.0, 12.0),
-    ("put_on", "collision"): ("carry height above tower top", "cm", 4.0, -3.0),
+    (name, m): (mode.param, mode.unit, mode.at_0, mode.at_1)
+    for name, task in REGISTRY.items() for m, mode in task.modes.items()
 }
+
+#: Centimetres per metre: magnitudes are stated and recorded in cm, the experts work in metres.
+CM_PER_M = 100.0
 
 
 @dataclass(frozen=True)
@@ -57,3 +47,19 @@ class FailureSpec:
         check_mode(task, self.mode)
         param, unit, lo, hi = MAGNITUDES[(task, self.mode)]
         return {"param": param, "unit": unit, "value": round(lo + (hi - lo) * self.severity, 4)}
+
+    def magnitude_m(self, task: str) -> float:
+        """The recorded magnitude (:meth:`magnitude`, rounded to 1e-4 cm) in metres: what the experts use."""
+        return self.magnitude(task)["value"] / CM_PER_M
+
+
+@dataclass(frozen=True)
+class Injection:
+    """What an expert is told to do wrong: the failure ``mode`` and its magnitude ``value_m`` in metres."""
+
+    mode: str
+    value_m: float
+
+    @classmethod
+    def of(cls, spec: FailureSpec | None, task: str) -> Injection | None:
+        return None if spec is None else cls(spec.mode, spec.magnitude_m(task))

@@ -1,8 +1,6 @@
 """run_episode: the one place where a task env, its scripted expert, an injection and a seed meet."""
 from __future__ import annotations
 
-import numpy as np
-
 from .config import ROBOTS, TASKS, check_choice, check_mode, check_task
 from .episode import Episode
 from .failures import FailureSpec
@@ -53,15 +51,11 @@ def run_episode(task: str, seed: int, failure: FailureSpec | None = None, **opti
 
 
 def episode_from_env(env, task, seed, failure, info) -> Episode:
-    h, w = env._frame_shape
-    frames = np.stack(env.frames) if env.frames else np.zeros((0, h, w, 3), np.uint8)
-    depths = np.stack(env.depths) if env.depths else np.zeros((0, h, w), np.uint16)
-    audio = getattr(env, "audio_result", None)
+    """The :class:`Episode` an env's recorder holds after its episode ended with ``info``."""
+    rec = env.recorder
     return Episode(
-        task=task, seed=int(seed), spec=failure,
-        rgb=frames, depth=depths, timestamps=np.asarray(env.stamps[: len(frames)] if env.frames else env.stamps, float),
-        proprio=np.asarray(env.proprio_log, np.float32), actions=np.asarray(env.action_log, np.float32),
-        phases=env.expert.phases(env.time), events=info.get("failure_events", []),
+        task=task, seed=int(seed), spec=failure, **rec.arrays(),
+        phases=rec.phases(env.time), events=info.get("failure_events", []),
         label=info.get("label"), failure_types=info.get("failure_types", []), onset=info.get("onset"),
         near_miss=bool(info.get("near_miss", False)), invalid=bool(info.get("invalid", False)),
         invalid_reason=info.get("invalid_reason"),
@@ -69,10 +63,7 @@ def episode_from_env(env, task, seed, failure, info) -> Episode:
                 "render": env.sensors.render, "depth_noise": env.sensors.depth_noise,
                 "mesh_fraction": env.sensors.mesh_fraction,
                 "arm_camera": env.sensors.arm_camera, "audio": env.use_audio, "control_freq": int(round(1 / env.dt)),
-                "goal": info.get("goal", {}), "stages": [list(s) for s in env.expert.stage_log]},
+                "goal": info.get("goal", {}), "stages": [list(s) for s in rec.stages]},
         injection=None if env.injection is None else dict(env.injection),
         randomization=env.randomization, duration=env.time,
-        arm_rgb=np.stack(env.arm_frames) if env.arm_frames else None,
-        audio=None if audio is None else audio[0], audio_events=[] if audio is None else audio[1],
-        step_times=np.asarray(env.step_times, float),
     )

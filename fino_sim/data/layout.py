@@ -13,6 +13,7 @@
 from pathlib import Path
 
 from ..sensors import SAMPLE_RATE as SAMPLE_RATE  # the WAVs' rate is the microphone's
+from ..tasks import REGISTRY
 
 RGB_DIR = "imgs_awb"
 DEPTH_DIR = "depth_imgs"
@@ -32,7 +33,7 @@ AUDIO_EXT = ".wav"
 META_EXT = ".json"
 
 #: Action folder names, as in FAILURE.
-ACTIONS = ("push", "place", "pour", "put_in", "put_on")
+ACTIONS = tuple(REGISTRY)  # the registered task names, in registration order
 
 
 def frame_name(i: int) -> str:

@@ -134,12 +134,18 @@ class Expert:
 
     def phases(self, end: float) -> dict[str, tuple[float, float]]:
         """Phase name -> (start, end) seconds; retreat extends to the episode's end."""
-        starts = {}
-        for t0, _, ph in self.stage_log:
-            starts.setdefault(ph, t0)
-        names = [p for p in PHASES if p in starts]
-        out = {}
-        for k, ph in enumerate(names):
-            nxt = starts[names[k + 1]] if k + 1 < len(names) else end
-            out[ph] = (round(starts[ph], 4), round(nxt, 4))
-        return out
+        return phase_spans(self.stage_log, end)
+
+
+def phase_spans(stage_log, end: float) -> dict[str, tuple[float, float]]:
+    """Phase name -> (start, end) seconds from a stage log of (start, stage, phase); the last phase
+    reached runs to ``end``."""
+    starts = {}
+    for t0, _, ph in stage_log:
+        starts.setdefault(ph, t0)
+    names = [p for p in PHASES if p in starts]
+    out = {}
+    for k, ph in enumerate(names):
+        nxt = starts[names[k + 1]] if k + 1 < len(names) else end
+        out[ph] = (round(starts[ph], 4), round(nxt, 4))
+    return out

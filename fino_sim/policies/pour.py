@@ -6,16 +6,22 @@ wrist cannot reach a 120 deg tilt from above; found by an inverse-kinematics sea
 """
 from __future__ import annotations
 
-import numpy as np
+from typing import TYPE_CHECKING
 
+import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .base import Waypoint, down
 
-#: Top grip: height of the pivoting lip above the target cup's rim during the pour. At 7.5 cm
-#: Panda's wrist (link6) came down onto the table at full tilt in clean pours (seed 0: an impact of
-#: 1.5-1.8 N s, the loudest sound of the episode); at 9.5 cm it clears it (seeds 0-3).
+if TYPE_CHECKING:
+    from fino_sim.failures import Injection
+
+#: Top grip: height of the pivoting lip above the target cup's rim during the pour, high enough that
+#: Panda's wrist (link6) clears the table at full tilt (lower, it strikes the table: the loudest sound
+#: of the episode).
 LIP_ABOVE_RIM = 0.095
+#: Top grip: the cup tilts about world x, perpendicular to the fingers (which close along world y).
+TILT_AXIS = np.array([1.0, 0.0, 0.0])
 
 
 def sample_params(rng: np.random.Generator) -> dict:
@@ -32,30 +38,29 @@ def sample_params(rng: np.random.Generator) -> dict:
     }
 
 
-def _lift(at: np.ndarray, lift_z: float, r, p: dict, injection: dict | None) -> list[Waypoint]:
+def _lift(at: np.ndarray, lift_z: float, r, p: dict, injection: Injection | None) -> list[Waypoint]:
     """Lift the gripped cup to ``lift_z``; with a drop injection, lift by its value and slip there."""
-    if injection and injection["mode"] == "drop":
-        lift = at + [0, 0, injection["value"] / 100.0]
+    if injection and injection.mode == "drop":
+        lift = at + [0, 0, injection.value_m]
         return [Waypoint("lift", "manipulate", lift, r, 1.0, p["slow"]),
                 Waypoint("slip", "manipulate", lift + [0.01, 0, 0], r, 1.0, p["slow"], hold=0.3, event="inject")]
     return [Waypoint("lift", "manipulate", np.r_[at[:2], lift_z], r, 1.0, p["slow"])]
 
 
-def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
+def plan(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
     tab, home, lip_vec = layout["tab"], layout["home"], layout["lip_vec"]
-    mode = injection["mode"] if injection else None
-    turn, yaw0 = layout["turn"], layout["yaw0"]
-    axis = turn.apply([1.0, 0.0, 0.0])   # tilt axis, perpendicular to the fingers
-    r = down(yaw0)
+    mode = injection.mode if injection else None
+    axis = TILT_AXIS
+    r = down()
     # The pour pivots about the cup's lip, held still above the target cup's mouth.
-    lip = np.r_[layout["target"][:2] + turn.apply([0.0, 0.02, 0.0])[:2], layout["target_rim"] + LIP_ABOVE_RIM]
+    lip = np.r_[layout["target"][:2] + [0.0, 0.02], layout["target_rim"] + LIP_ABOVE_RIM]
     if mode == "spill":
-        lip[:2] += layout["away"] * injection["value"] / 100.0
+        lip[:2] += layout["away"] * injection.value_m
     angles = np.linspace(0.7, p["tilt"], 7)
     grip_at = [lip - Rotation.from_rotvec(axis * a).apply(lip_vec) for a in angles]
     carry_z = grip_at[0][2] + 0.03
     if mode == "collision":
-        carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection["value"] / 100.0
+        carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection.value_m
     above_start = np.r_[grip_at[0][:2], carry_z]
     wps = [
         Waypoint("reach", "approach", tab + [0, 0, p["above"]], r, -1.0, p["speed"]),
@@ -66,11 +71,11 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
     wps.append(Waypoint("carry", "manipulate", above_start, r, 1.0, p["speed"] * 0.7,
                         event="inject" if mode in ("spill", "collision") else None))
     dt_tilt = p["tilt_time"] / (len(angles) - 1)
-    for k, (a, g) in enumerate(zip(angles, grip_at)):
-        wps.append(Waypoint("tilt", "manipulate", g, down(yaw0, tilt=a, tilt_axis=axis), 1.0, p["slow"],
+    for k, (a, g) in enumerate(zip(angles, grip_at, strict=True)):
+        wps.append(Waypoint("tilt", "manipulate", g, down(tilt=a, tilt_axis=axis), 1.0, p["slow"],
                             min_time=dt_tilt if k else 0.8, hold=p["pour_hold"] if k == len(angles) - 1 else 0.0))
-    for a, g in zip(angles[-2::-2], grip_at[-2::-2]):
-        wps.append(Waypoint("untilt", "manipulate", g, down(yaw0, tilt=a, tilt_axis=axis), 1.0, p["slow"], min_time=0.25))
+    for a, g in zip(angles[-2::-2], grip_at[-2::-2], strict=True):
+        wps.append(Waypoint("untilt", "manipulate", g, down(tilt=a, tilt_axis=axis), 1.0, p["slow"], min_time=0.25))
     wps += [
         Waypoint("raise", "manipulate", above_start, r, 1.0, p["slow"]),
         Waypoint("return", "manipulate", np.r_[tab[:2], carry_z], r, 1.0, p["speed"] * 0.7),
@@ -82,10 +87,10 @@ def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
     return wps
 
 
-def plan_side(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
+def plan_side(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
     """Side grip: the roll axis is the gripper's approach axis ``app`` (level), through the lug."""
     grip, app, r, home = layout["grip"], layout["app"], layout["side_rot"], layout["home"]
-    mode = injection["mode"] if injection else None
+    mode = injection.mode if injection else None
     lip_rel = layout["lip_rel"]          # source lip relative to the grip point, cup upright
     # Grip point such that, turned by 105 deg (when the beads run), the lip is 2.5 cm above the
     # target cup's centre.
@@ -93,11 +98,11 @@ def plan_side(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
     sign = layout["roll_sign"]
     pour_at = lip_goal - Rotation.from_rotvec(app * sign * np.deg2rad(105)).apply(lip_rel)
     if mode == "spill":
-        pour_at[:2] += app[:2] * injection["value"] / 100.0
+        pour_at[:2] += app[:2] * injection.value_m
     safe_z = max(pour_at[2], layout["target_rim"] + layout["grip_to_bottom"] + 0.03)
     carry_z = safe_z
     if mode == "collision":
-        carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection["value"] / 100.0
+        carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection.value_m
     back = grip - app * 0.08
     wps = [
         Waypoint("reach", "approach", back + [0, 0, p["above"]], r, -1.0, p["speed"]),

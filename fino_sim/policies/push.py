@@ -1,37 +1,44 @@
 """Scripted push: close the gripper, drop behind the box, push it along +x onto the target zone."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .base import Waypoint, down
+
+if TYPE_CHECKING:
+    from fino_sim.failures import Injection
+
+#: Speed of a topple push (m/s): with the contact high on the box, this fast tips it over.
+TOPPLE_SPEED = 0.12
 
 
 def sample_params(rng: np.random.Generator) -> dict:
     return {
         "speed": float(rng.uniform(0.18, 0.28)),
         "push_speed": float(rng.uniform(0.05, 0.08)),
-        # Contact height above the table. Below ~3 cm the box tipped over: seeds 24, 28, 34 and 44 of
-        # the Baxter validation toppled at 2.55-2.8 cm (the range was 2.5-3.5) and pushed cleanly at a
-        # fixed 3.2 and 3.8; the topple injection starts at 4 cm.
+        # Contact height above the table: pushed lower than ~3 cm a light tall box tips over (Baxter
+        # seed 24, tests/test_labels.py); the topple injection starts at 4 cm.
         "height": float(rng.uniform(0.031, 0.037)),
         "standoff": float(rng.uniform(0.03, 0.05)),
         "above": float(rng.uniform(0.05, 0.08)),
     }
 
 
-def plan(layout: dict, p: dict, injection: dict | None) -> list[Waypoint]:
+def plan(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
     box, target, depth = layout["box"], layout["target"], layout["half_depth"]
     table = layout["table_z"]
-    mode = injection["mode"] if injection else None
+    mode = injection.mode if injection else None
     h = p["height"]
     speed = p["push_speed"]
     goal_x = target[0]
     if mode == "topple":
-        h = injection["value"] / 100.0
-        speed = 0.12
+        h = injection.value_m
+        speed = TOPPLE_SPEED
     if mode == "mislocalize":
-        goal_x += injection["value"] / 100.0
-    r = down(layout["yaw0"])
+        goal_x += injection.value_m
+    r = down()
     behind = np.r_[box[0] - depth - p["standoff"] - 0.01, box[1], table + h]
     contact = np.r_[box[0] - depth - 0.012, box[1], table + h]
     end = np.r_[goal_x - depth - 0.012, box[1], table + h]
