@@ -63,7 +63,7 @@ def run_render(robot: str, task: str, size: int, frames: int, mesh_fraction: flo
         clean.append(time.perf_counter() - t)
         if term or trunc:
             env.reset(seed=len(noisy))
-    h, w = env._frame_shape
+    h, w = env.recorder.frame_shape
     faces = int(env.scene.sim.model._model.mesh_facenum.sum())
     return {"robot": robot, "size": f"{w}x{h}", "faces": faces, "ms_frame": 1000 * float(np.median(noisy)),
             "ms_frame_clean": 1000 * float(np.median(clean)), "frames": len(noisy)}

@@ -71,7 +71,7 @@ def test_step_observation_is_the_streamed_microphone():
         obs, *_ = env.step(env.expert_action())
         assert obs["audio"].dtype == np.float32 and obs["audio"].shape == (n,)
         seen.append((int(round(env.time * 16000)), obs["audio"]))
-    audio = env.audio_result[0]
+    audio = env.recorder.audio
     lag = int(round(env.randomization["audio"]["stream_latency_s"] * 16000))
     padded = np.r_[np.zeros(n, np.float32), audio]
     for k, block in seen[1:]:

@@ -375,7 +375,7 @@ def test_envs_render_decimated_meshes_with_unchanged_physics():
             env.step(env.expert_action())
             qpos.append(env.scene.sim.data._data.qpos.copy())
         runs[fraction] = (int(m.mesh_facenum.sum()), m.body_mass.copy(), m.body_inertia.copy(), np.array(qpos),
-                          env.frames[-1].copy())
+                          env.render().copy())
     full, dec = runs[1.0], runs[0.1]
     assert dec[0] < full[0] / 3, (dec[0], full[0])
     np.testing.assert_array_equal(dec[1], full[1])
