@@ -14,6 +14,7 @@ import time
 from collections import Counter
 from typing import Iterable, Optional, Sequence, Union
 
+from ._logging import quiet_robosuite_logs
 from .config import MODES, ROBOTS, TASKS, check_choice, check_task
 from .jobs import Backend, LocalBackend, RecordLog, run_jobs
 from .jobs import default_workers as default_workers  # the CLI's default --workers
@@ -67,26 +68,6 @@ def _check_int(name: str, value, minimum: int = 1) -> int:
 
 
 # ----------------------------------------------------------------------------- jobs (run in workers)
-def quiet_robosuite_logs() -> None:
-    """Keep robosuite's console logger to errors (it warns about macros and optional robots at import).
-
-    robosuite's DefaultLogger calls ``setLevel(INFO)`` when it is imported, so a level set before
-    the import would be overwritten: a filter on the logger is kept.
-    """
-    import logging
-
-    logger = logging.getLogger("robosuite_logs")
-    if not any(isinstance(f, _ErrorsOnly) for f in logger.filters):
-        logger.addFilter(_ErrorsOnly())
-
-
-class _ErrorsOnly:
-    def filter(self, record) -> bool:
-        import logging
-
-        return record.levelno >= logging.ERROR
-
-
 def _options(robot: str) -> dict:
     return {"robot": robot, "render": False, "audio": False}
 
