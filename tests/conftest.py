@@ -9,8 +9,9 @@ caught when ``-m "not sim"`` runs it without the marked one.
 """
 from __future__ import annotations
 
-import mujoco
 import pytest
+
+import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads: MuJoCo picks its GL backend on import)
 
 #: Node id of the running test (setup and call phases) when it is not marked ``sim``, else None.
 _UNMARKED: list[str | None] = [None]
@@ -30,6 +31,8 @@ def _guard(name: str, original):
 
 
 def pytest_configure(config):
+    import mujoco
+
     for name in _CONSTRUCTORS:
         setattr(mujoco.MjModel, name, _guard(name, getattr(mujoco.MjModel, name)))
     if hasattr(mujoco, "MjSpec"):
