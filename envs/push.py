@@ -18,7 +18,7 @@ class PushEnv(FinoTaskEnv):
     comes down behind it and pushes it 10–14 cm along +x onto a square target mark. A second,
     small object (a block) stands beside the path.
 
-    **Randomization (per seed).** Workspace offset, box size (±10%), mass (0.12–0.25 kg), friction
+    **Randomization (per seed).** Workspace offset, box size (±8%), mass (0.12–0.25 kg), friction
     (0.35–0.5), print colour, push distance, the block's side and distance; expert speeds, contact
     height and stand-off; lighting, table tint, camera jitter.
 

@@ -28,10 +28,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Source folders and the package each is installed as (pyproject.toml, [tool.setuptools.package-dir]).
-PACKAGE_DIRS = {"fino_sim": "fino_sim", "envs": "fino_sim.envs", "detector": "fino_sim.detector",
-                "assets": "fino_sim.assets"}
 PACKAGE = "fino_sim"
+
+
+def package_dirs() -> dict[str, str]:
+    """Installed package -> source folder: the ``PACKAGE_DIR`` literal of setup.py (read, not run)."""
+    for node in ast.parse((ROOT / "setup.py").read_text()).body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "PACKAGE_DIR" for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise AssertionError("setup.py has no PACKAGE_DIR = {...}")
 
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("base", ("fino_sim.tasks", "fino_sim.config", "fino_sim._logging", "fino_sim.metrics", "fino_sim.assets")),
@@ -60,7 +65,7 @@ def layer_of(module: str) -> int | None:
 def source_modules() -> dict[str, tuple[Path, bool]]:
     """Module name -> (file, is a package) for every .py file of the installed package."""
     out = {}
-    for folder, package in PACKAGE_DIRS.items():
+    for package, folder in package_dirs().items():
         for f in sorted((ROOT / folder).rglob("*.py")):
             parts = [p for p in f.relative_to(ROOT / folder).with_suffix("").parts if p != "__init__"]
             out[".".join([package, *parts])] = (f, f.name == "__init__.py")
