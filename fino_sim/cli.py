@@ -1,11 +1,15 @@
 """The ``fino-sim`` command: one verb per job (validate, generate, show, stats).
 
-Every verb's help ends with an example. Bad input (unknown task, mode or robot, a missing
-dataset folder, ...) prints ``fino-sim: error: <message>`` on stderr and exits with status 2.
+Every verb's help ends with an example. Every error goes through :func:`main`: bad input (an unknown task,
+mode or robot, a value out of range, a dataset that does not read, a path that is missing, is a file where a
+folder is needed or the other way round) prints ``fino-sim: error: <message>`` on stderr and exits with
+status 2; a run that cannot go on (an output folder locked by another run, a dead worker, a full disk)
+prints the same and exits with status 1. ``FINO_SIM_TRACEBACK=1`` re-raises instead, for a traceback.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import textwrap
 from dataclasses import fields
@@ -16,6 +20,7 @@ from ._logging import quiet_robosuite_logs
 
 PROG = "fino-sim"
 EXIT_USAGE = 2
+EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130      # 128 + SIGINT, what a shell reports for Ctrl-C
 
 
@@ -44,6 +49,8 @@ def cmd_validate(args) -> int:
     from .validate import check_acceptance, default_workers, format_table, unchecked_criteria, validate
 
     workers = default_workers() if args.workers is None else args.workers
+    if args.log is not None:
+        _check_file_path(args.log, "--log")
     t0 = time.perf_counter()
     rows = validate(args.task, args.seeds, robot=args.robot, severities=args.severities,
                     workers=workers, progress=not args.no_progress, log=args.log)
@@ -79,14 +86,12 @@ def cmd_generate(args) -> int:
         tasks=args.task, n=args.n, out=args.out, failure_rate=args.failure_rate, modes=args.modes,
         severity=args.severity, seed=args.seed, workers=args.workers, robot=args.robot, size=args.size,
         fps=args.fps, arm_camera=args.arm_camera, twins=args.twins)
+    _check_folder_path(args.out, "--out")
     try:
         summary = gen.generate(config, progress=not args.no_progress)
     except KeyboardInterrupt:
         print(f"\n{PROG}: interrupted; re-run the same command to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except RuntimeError as e:      # the output folder is locked by another run, or an episode stayed invalid
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
     print(gen.summary_line(summary))
     return 0
 
@@ -102,6 +107,7 @@ def cmd_show(args) -> int:
     from .data.show import contact_sheet, show_episode
 
     root = _dataset_dir(args.data)
+    _check_folder_path(args.out, "--out")
     if args.bag is not None:
         written = show_episode(root, args.bag, args.out)
         print(f"wrote {written['gif']}" + (f" and {written['audio_png']}" if written["audio_png"] else ""))
@@ -151,6 +157,7 @@ def cmd_eval(args) -> int:
         import torch
 
         device = "cuda" if torch.cuda.is_available() else "cpu"
+    _check_folder_path(args.out, "--out")
     detector, identity = load_detector(args.detector, device=device)
     if args.generate is not None:
         from .eval.cache import dataset_for
@@ -177,10 +184,30 @@ def cmd_eval(args) -> int:
     return 1 if failures else 0
 
 
+def _check_file_path(path: str, option: str) -> None:
+    """Reject a file path that cannot be written before any work is done (not after the first episode)."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {path}: is a folder; expected a file path")
+    if not p.parent.is_dir():
+        raise ValueError(f"{option} {path}: folder {p.parent} does not exist")
+
+
+def _check_folder_path(path: str, option: str) -> None:
+    """Reject an output folder path that is a file, or lies under one, before any work is done."""
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise ValueError(f"{option} {path}: {q} is a file; expected a folder (created if missing)")
+            return
+
+
 def _dataset_dir(path: str) -> Path:
     root = Path(path)
     if not root.is_dir():
-        raise FileNotFoundError(f"{root}: no such dataset folder")
+        raise FileNotFoundError(f"{root}: no such dataset folder" if not root.exists()
+                                else f"{root}: is a file; expected a dataset folder")
     return root
 
 
@@ -287,12 +314,50 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"\n{PROG}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as e:
+        status = error_status(e)
+        if status is None or os.environ.get("FINO_SIM_TRACEBACK"):
+            raise
+        print(f"{PROG}: error: {error_message(e)}", file=sys.stderr)
+        return status
+
+
+#: Errors that mean the input was bad: ValueError covers the library's checks (configs, choices, and
+#: ``DatasetError`` / ``CheckpointError``, which derive from it); the OSErrors are paths given on the command line.
+USAGE_ERRORS = (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
+                PermissionError)
+#: Errors that stop a run with valid input: a held lock, an episode that stayed invalid, a dead worker (RuntimeError),
+#: a full disk (OSError).
+RUN_ERRORS = (RuntimeError, OSError)
+
+
+def error_status(e: BaseException) -> Optional[int]:
+    """The exit status for ``e``: EXIT_USAGE for bad input, EXIT_FAILED for a failed run, None for a bug
+    (anything else, which keeps its traceback)."""
+    if isinstance(e, USAGE_ERRORS):
+        return EXIT_USAGE
+    if isinstance(e, RUN_ERRORS):
+        return EXIT_FAILED
+    return None
+
+
+def error_message(e: BaseException) -> str:
+    """One line for ``e``; an OSError raised on a path names the path and what is wrong with it."""
+    path = getattr(e, "filename", None)
+    if not isinstance(e, OSError) or path is None:
+        return str(e)
+    if isinstance(e, FileExistsError) and not Path(path).is_dir():
+        what = "exists and is not a folder; expected a folder (or a path that does not exist yet)"
+    elif isinstance(e, NotADirectoryError):
+        what = "a part of this path is a file, not a folder"
+    elif isinstance(e, IsADirectoryError):
+        what = "is a folder; expected a file"
+    else:
+        what = (e.strerror or str(e)).lower()
+    return f"{path}: {what}"
 
 
 if __name__ == "__main__":   # pragma: no cover

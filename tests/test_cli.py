@@ -1,6 +1,8 @@
-"""The ``fino-sim`` command: argument errors, generate/show/stats on a fake-producer dataset, and one real validate run."""
+"""The ``fino-sim`` command: argument errors (one error path, a bad-input case per verb), generate/show/stats on a
+fake-producer dataset, and one real validate run."""
 from __future__ import annotations
 
+import argparse
 import fcntl
 import json
 import logging
@@ -11,9 +13,9 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 import pytest
+from fake_producer import fake_episode
 from PIL import Image
 
-from fake_producer import fake_episode
 from fino_sim import cli
 from fino_sim.config import MODES
 from fino_sim.data import generate as gen
@@ -60,7 +62,14 @@ def test_console_script_points_at_main():
     assert ep.load() is cli.main
 
 
-@pytest.mark.parametrize("argv, expected", [
+def verbs() -> list[str]:
+    """The verbs the parser knows (every one needs a row in BAD_INPUT)."""
+    (sub,) = [a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return sorted(sub.choices)
+
+
+#: (argv, part of the message) for bad input; {file} is an existing file and {dir} an existing empty folder.
+BAD_INPUT = [
     (["validate", "--task", "bogus"], "valid tasks: push, place, pour, put_in, put_on"),
     (["validate", "--task", "push,nope"], "unknown task 'nope'"),
     (["validate", "--robot", "UR5"], "valid robots: Baxter, Panda"),
@@ -68,6 +77,8 @@ def test_console_script_points_at_main():
     (["validate", "--severities", "1.0,1.5"], "severity must be in [0, 1]"),
     (["validate", "--severities", "high"], "severities must be numbers"),
     (["validate", "--workers", "0"], "workers must be an integer >= 1"),
+    (["validate", "--task", "push", "--log", "{dir}"], "--log {dir}: is a folder; expected a file path"),
+    (["validate", "--task", "push", "--log", "{dir}/none/v.jsonl"], "folder {dir}/none does not exist"),
     (["generate", "--task", "pour", "--modes", "topple"], "valid modes for pour: spill, drop, collision"),
     (["generate", "--task", "all", "--modes", "melt"], "failure mode 'melt' is supported by none"),
     (["generate", "--task", "bogus"], "valid tasks: push, place, pour, put_in, put_on"),
@@ -76,27 +87,87 @@ def test_console_script_points_at_main():
     (["generate", "--failure-rate", "1.5"], "failure_rate must be in [0, 1]"),
     (["generate", "--n", "0"], "positive integer"),
     (["generate", "--size", "1000"], "size must be 224"),
+    (["generate", "--out", "{file}"], "--out {file}: {file} is a file; expected a folder"),
+    (["generate", "--out", "{file}/sub"], "--out {file}/sub: {file} is a file; expected a folder"),
     (["show", "/nonexistent/fino", "--sheet", "3"], "no such dataset folder"),
+    (["show", "{file}", "--sheet", "3"], "{file}: is a file; expected a dataset folder"),
+    (["show", "{dir}", "--sheet", "3", "--out", "{file}"], "--out {file}: {file} is a file; expected a folder"),
     (["stats", "/nonexistent/fino"], "no such dataset folder"),
-])
-def test_bad_input_exits_2_with_the_valid_choices(argv, expected, capsys, tmp_path):
-    if argv[0] == "generate":
-        argv = argv + ["--out", str(tmp_path / "out")]
+    (["stats", "{file}"], "{file}: is a file; expected a dataset folder"),
+    (["eval", "--detector", "bogus", "--data", "{dir}"], "detector 'bogus': expected 'module:attr'"),
+    (["eval", "--detector", "always-failure", "--data", "{dir}", "--threshold", "2"], "threshold must be in (0, 1]"),
+    (["eval", "--detector", "always-failure", "--data", "/nonexistent/fino"], "no such dataset folder"),
+    (["eval", "--detector", "always-failure", "--data", "{dir}", "--out", "{file}"], "--out {file}: {file} is a file"),
+]
+
+
+@pytest.mark.parametrize("argv, expected", BAD_INPUT, ids=[" ".join(a) for a, _ in BAD_INPUT])
+def test_bad_input_exits_2_with_a_clear_message(argv, expected, capsys, tmp_path):
+    """Rejected through main()'s one error path, before anything is written or simulated (one worker, so an
+    env built by mistake would be built here, where the conftest hook fails an unmarked test for it)."""
+    (tmp_path / "file").write_text("not a folder")
+    (tmp_path / "dir").mkdir()
+    paths = {"file": str(tmp_path / "file"), "dir": str(tmp_path / "dir")}
+    argv = [a.format(**paths) for a in argv]
+    if argv[0] in ("validate", "generate") and "--workers" not in argv:
+        argv += ["--workers", "1"]
+    if argv[0] == "generate" and "--out" not in argv:
+        argv += ["--out", str(tmp_path / "out")]
+    if argv[0] == "eval" and "--out" not in argv:
+        argv += ["--out", str(tmp_path / "report")]
     code, out, err = run(argv, capsys)
-    assert code == 2
-    assert err.startswith("fino-sim: error: ") and expected in err, err
-    assert "Traceback" not in err and out == ""
-    assert not (tmp_path / "out").exists()      # rejected before anything is written
+    assert code == 2, err
+    assert err.startswith("fino-sim: error: ") and expected.format(**paths) in err, err
+    assert "Traceback" not in err and out == "" and err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir", "file"]      # nothing written
+    assert not any((tmp_path / "dir").iterdir()) and (tmp_path / "file").read_text() == "not a folder"
 
 
-@pytest.mark.parametrize("argv", [[], ["train"], ["show", "somewhere"], ["validate", "--seeds", "many"],
+def test_every_verb_has_a_bad_input_case():
+    assert set(verbs()) <= {argv[0] for argv, _ in BAD_INPUT}
+
+
+def test_generate_into_an_existing_file_from_the_shell(tmp_path):
+    """The console script itself: one line on stderr and status 2, no traceback."""
+    target = tmp_path / "taken"
+    target.write_text("x")
+    proc = subprocess.run([sys.executable, "-m", "fino_sim.cli", "generate", "--out", str(target)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.splitlines()[-1] == (f"fino-sim: error: --out {target}: {target} is a file; expected a folder "
+                                            "(created if missing)"), proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_run_errors_exit_1_and_bugs_keep_their_traceback(monkeypatch, capsys, tmp_path):
+    def raising(e):
+        def cmd(args):
+            raise e
+        return cmd
+
+    monkeypatch.setattr(cli, "cmd_stats", raising(RuntimeError("lock held by another run")))
+    code, out, err = run(["stats", str(tmp_path)], capsys)
+    assert code == 1 and err == "fino-sim: error: lock held by another run\n" and out == ""
+    monkeypatch.setattr(cli, "cmd_stats", raising(OSError(28, "No space left on device", str(tmp_path / "x"))))
+    code, _, err = run(["stats", str(tmp_path)], capsys)
+    assert code == 1 and err == f"fino-sim: error: {tmp_path / 'x'}: no space left on device\n"
+    monkeypatch.setattr(cli, "cmd_stats", raising(KeyError("a bug")))
+    with pytest.raises(KeyError, match="a bug"):
+        cli.main(["stats", str(tmp_path)])
+    monkeypatch.setattr(cli, "cmd_stats", raising(ValueError("bad value")))
+    monkeypatch.setenv("FINO_SIM_TRACEBACK", "1")
+    with pytest.raises(ValueError, match="bad value"):
+        cli.main(["stats", str(tmp_path)])
+
+
+@pytest.mark.parametrize("argv", [[], ["no-such-verb"], ["show", "somewhere"], ["validate", "--seeds", "many"],
                                   ["show", "d", "--bag", "pour/1", "--sheet", "2"]])
 def test_usage_errors_exit_2(argv, capsys):
     code, _, err = run(argv, capsys)
     assert code == 2 and "usage: fino-sim" in err
 
 
-@pytest.mark.parametrize("verb", ["validate", "generate", "show", "stats"])
+@pytest.mark.parametrize("verb", verbs())
 def test_every_verb_has_help_with_an_example(verb, capsys):
     code, out, _ = run([verb, "--help"], capsys)
     assert code == 0
@@ -119,7 +190,8 @@ def test_generate_prints_the_summary_and_resumes(fake_generate, tmp_path, capsys
     out_dir = tmp_path / "ds"
     code, out, err = run(["generate", *GEN_ARGS, "--out", str(out_dir)], capsys)
     assert code == 0, err
-    assert re.fullmatch(rf"8/8 episodes complete \(8 new, 0 kept, \d+ invalid retried\): .* -> {re.escape(str(out_dir))}\n", out), out
+    summary = rf"8/8 episodes complete \(8 new, 0 kept, \d+ invalid retried\): .* -> {re.escape(str(out_dir))}\n"
+    assert re.fullmatch(summary, out), out
     for task in ("pour", "put_on"):
         assert len(list((out_dir / layout.META_DIR / task).glob("*.json"))) == 4
     code, out, _ = run(["generate", *GEN_ARGS, "--out", str(out_dir)], capsys)
@@ -188,7 +260,8 @@ def test_show_sheet_writes_a_contact_sheet(dataset, tmp_path, capsys):
 # ----------------------------------------------------------------------------- validate table and acceptance
 def _results(n, labels, types=None, invalid=(), near=(), onset=2.0):
     types = types or {}
-    return [{"seed": s, "label": None if s in invalid else labels[s], "failure_types": types.get(s, ["drop"] if labels[s] else []),
+    return [{"seed": s, "label": None if s in invalid else labels[s],
+             "failure_types": types.get(s, ["drop"] if labels[s] else []),
              "onset": onset if labels[s] == 1 else None, "near_miss": s in near, "invalid": s in invalid,
              "invalid_reason": "nan state" if s in invalid else None, "build_s": 0.0, "wall_s": 1.0} for s in range(n)]
 
@@ -212,13 +285,15 @@ def test_check_acceptance_names_each_violation():
     half = summarize("push", "topple", 0.5, _results(10, [0] * 10))       # severity 0.5 has no threshold
     assert check_acceptance([ok_none, ok_full, half]) == []
     bad_none = summarize("push", None, None, _results(10, [0] * 8 + [1] * 2))
-    bad_rate = summarize("push", "collision", 1.0, _results(10, [1] * 8 + [0] * 2, {s: ["collision"] for s in range(8)}))
+    bad_rate = summarize("push", "collision", 1.0,
+                         _results(10, [1] * 8 + [0] * 2, {s: ["collision"] for s in range(8)}))
     bad_type = summarize("push", "mislocalize", 1.0, _results(10, [1] * 10, {s: ["topple"] for s in range(10)}))
     invalid = summarize("pour", None, None, _results(10, [0] * 10, invalid=(0, 1)))
     found = check_acceptance([bad_none, bad_rate, bad_type, invalid])
     assert found[0] == "push: success without injection 80% (8/10) < 90%"
     assert found[1] == "push/collision at severity 1.0: failure 80% (8/10) < 90%"
-    assert found[2] == "push/mislocalize at severity 1.0: dominant failure type 'topple' is not the aimed 'mislocalization'"
+    assert found[2] == ("push/mislocalize at severity 1.0: dominant failure type 'topple' is not the aimed "
+                        "'mislocalization'")
     assert found[3] == "pour: success without injection 80% (8/10) < 90%"
     assert found[4] == "invalid episodes 2/40 = 5.0% > 1%"
     assert len(found) == 5
@@ -261,7 +336,8 @@ def _fake_job(calls):
         calls.append(job)
         fail = mode is not None
         return {"task": task, "mode": mode, "severity": severity, "seed": seed, "robot": robot,
-                "label": int(fail), "failure_types": ["topple"] if mode == "topple" else (["collision"] if fail else []),
+                "label": int(fail),
+                "failure_types": ["topple"] if mode == "topple" else (["collision"] if fail else []),
                 "onset": 1.0 if fail else None, "near_miss": False, "invalid": False, "invalid_reason": None,
                 "build_s": 0.0, "wall_s": 0.5}
     return run_job
@@ -283,7 +359,10 @@ def test_validate_log_resumes_a_stopped_run(tmp_path, monkeypatch):
     with pytest.warns(UserWarning, match="line 8 is cut short"):
         resumed = v.validate("push", 3, robot="Panda", severities="1.0", progress=False, log=str(log))
     assert [job[3:] for job in calls] == [(1, "Panda"), (2, "Panda"), (2, "Panda"), (2, "Panda"), (2, "Panda")]
-    assert [{k: r[k] for k in r if k != "build_s"} for r in resumed] == [{k: r[k] for k in r if k != "build_s"} for r in full]
+    def without_build(rows):
+        return [{k: r[k] for k in r if k != "build_s"} for r in rows]
+
+    assert without_build(resumed) == without_build(full)
 
     calls.clear()
     v.validate("push", 3, robot="Baxter", severities="1.0", progress=False, log=str(log))
