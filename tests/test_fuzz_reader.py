@@ -17,6 +17,7 @@ from fino_sim.data.fixtures import OCCLUDED_MM, make_generated_like_fixture, mak
 from fino_sim.data.reader import DatasetError, FailureDataset, SkippedBagsWarning
 
 TASK, BAG, FRAME = "place", "1", L.frame_name(3)      # the generated-like bag most cases corrupt
+FRAME2 = L.frame_name(2)
 
 
 def png(root, frame=FRAME, task=TASK, bag=BAG) -> Path:
@@ -64,6 +65,14 @@ def edit_episode(root, task, bag, change) -> Path:
             change(rec)
     path.write_text("\n".join(map(json.dumps, lines)) + "\n")
     return path
+
+
+def append(path: Path, data: bytes) -> Path:
+    return write(path, path.read_bytes() + data)
+
+
+def edit_phases(root, **phases) -> Path:
+    return edit_episode(root, TASK, BAG, lambda e: e["phases"].update(**phases))
 
 
 def sound(path: Path, seconds=0.5, sr=16000, channels=1, subtype="PCM_16", fmt="WAV") -> Path:
@@ -121,7 +130,8 @@ CASES = {
     "tiff_is_png": ("gen", lambda r: write(tif(r), png(r).read_bytes()), "place/1"),
     "tiff_float32": ("gen", lambda r: tifffile.imwrite(tif(r), np.ones((224, 224), np.float32)) or tif(r), "place/1"),
     "tiff_uint8": ("gen", lambda r: tifffile.imwrite(tif(r), np.ones((224, 224), np.uint8)) or tif(r), "place/1"),
-    "tiff_three_channels": ("gen", lambda r: tifffile.imwrite(tif(r), np.ones((224, 224, 3), np.uint16)) or tif(r), "place/1"),
+    "tiff_three_channels": ("gen", lambda r: tifffile.imwrite(tif(r), np.ones((224, 224, 3), np.uint16)) or tif(r),
+                            "place/1"),
     "tiff_wrong_size": ("gen", lambda r: tifffile.imwrite(tif(r), np.ones((100, 120), np.uint16)) or tif(r), "place/1"),
     # audio
     "wav_missing": ("gen", lambda r: rm(wav(r)), "place/1"),
@@ -139,28 +149,33 @@ CASES = {
     "annotation_empty": ("gen", lambda r: write(ann(r), b"\n\n"), None),
     "annotation_bad_header": ("gen", lambda r: replace_text(ann(r), "name,label,start", "bag,label,start"), None),
     "annotation_not_text": ("gen", lambda r: write(ann(r), b"name,label\n\xff\xfe,1\n"), None),
-    "label_out_of_range": ("gen", lambda r: replace_text(ann(r), "\n1,1,", "\n1,2,"), "place/1"),
-    "label_word": ("gen", lambda r: replace_text(ann(r), "\n1,1,", "\n1,fail,"), "place/1"),
-    "start_not_numeric": ("gen", lambda r: replace_text(ann(r), "\n1,1,1.2", "\n1,1,soon"), "place/1"),
-    "row_too_short": ("gen", lambda r: replace_text(ann(r), "\n1,1,1.2", "\n1,1"), "place/1"),
-    "row_duplicated": ("gen", lambda r: replace_text(ann(r), "\n2,0,", "\n1,0,-1\n2,0,"), "place/1"),
-    "row_without_bag": ("gen", lambda r: replace_text(ann(r), "\n2,0,", "\n9,1,0.5\n2,0,") and L.rgb_dir(r, TASK, "9"), "place/9"),
-    "bag_without_row": ("gen", lambda r: replace_text(ann(r), "\n1,1,1.2", "") and L.rgb_dir(r, TASK, BAG), "place/1"),
-    "row_name_not_a_number": ("gen", lambda r: replace_text(ann(r), "\n2,0,", "\nbag7,0,-1\n2,0,"), "place/line 3"),
+    "label_out_of_range": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,", "\n1_0,2,"), "place/1"),
+    "label_word": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,", "\n1_0,fail,"), "place/1"),
+    "start_not_numeric": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,1.2", "\n1_0,1,soon"), "place/1"),
+    "row_too_short": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,1.2", "\n1_0,1"), "place/1"),
+    "row_duplicated": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n1,0,-1\n2_1,0,"), "place/1"),
+    "row_without_bag": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n9_5,1,0.5\n2_1,0,")
+                        and L.rgb_dir(r, TASK, "9"), "place/9"),
+    "bag_without_row": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,1.2", "") and L.rgb_dir(r, TASK, BAG),
+                        "place/1"),
+    "row_duplicated_by_suffix": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n1_9,0,-1\n2_1,0,"), "place/1"),
+    "row_name_suffix_empty": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n7_,0,-1\n2_1,0,"), "place/line 3"),
+    "row_name_not_a_number": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\nbag7,0,-1\n2_1,0,"), "place/line 3"),
     # generated metadata
-    "episodes_not_json": ("gen", lambda r: write(r / L.EPISODES_FILE, (r / L.EPISODES_FILE).read_bytes() + b"{oops\n"), None),
-    "episodes_without_bag": ("gen", lambda r: write(r / L.EPISODES_FILE, (r / L.EPISODES_FILE).read_bytes() + b'{"task": "place"}\n'), None),
-    "phase_reversed": ("gen", lambda r: edit_episode(r, TASK, BAG, lambda e: e["phases"].update(approach=[0.5, 0.1])), "place/1"),
-    "phase_not_numeric": ("gen", lambda r: edit_episode(r, TASK, BAG, lambda e: e["phases"].update(retreat=["a", "b"])), "place/1"),
+    "episodes_not_json": ("gen", lambda r: append(r / L.EPISODES_FILE, b"{oops\n"), None),
+    "episodes_without_bag": ("gen", lambda r: append(r / L.EPISODES_FILE, b'{"task": "place"}\n'), None),
+    "phase_reversed": ("gen", lambda r: edit_phases(r, approach=[0.5, 0.1]), "place/1"),
+    "phase_not_numeric": ("gen", lambda r: edit_phases(r, retreat=["a", "b"]), "place/1"),
     "phases_not_a_dict": ("gen", lambda r: edit_episode(r, TASK, BAG, lambda e: e.update(phases=[1, 2])), "place/1"),
-    "phase_holds_no_frame": ("gen", lambda r: edit_episode(r, TASK, BAG, lambda e: e["phases"].update(approach=[50.0, 51.0])), "place/1"),
+    "phase_holds_no_frame": ("gen", lambda r: edit_phases(r, approach=[50.0, 51.0]), "place/1"),
     "label_disagrees": ("gen", lambda r: edit_episode(r, TASK, BAG, lambda e: e.update(label=0)), "place/1"),
     "dataset_json_not_json": ("gen", lambda r: write(r / L.DATASET_FILE, b"{schema"), None),
     "dataset_json_newer_schema": ("gen", lambda r: write(r / L.DATASET_FILE, b'{"schema_version": 99}'), None),
     # the real-data path
     "real_all_frames_occluded": ("real", occlude_all, "push/3"),
     "real_label_word": ("real", lambda r: replace_text(ann(r, "push"), "\n3,1", "\n3,yes"), "push/3"),
-    "real_frame_size_changes": ("real", lambda r: Image.new("RGB", (224, 224)).save(png(r, L.frame_name(2), "push", "3")) or png(r, L.frame_name(2), "push", "3"), "push/3"),
+    "real_frame_size_changes": ("real", lambda r: Image.new("RGB", (224, 224)).save(png(r, FRAME2, "push", "3"))
+                                or png(r, FRAME2, "push", "3"), "push/3"),
     "real_wav_at_48k": ("real", lambda r: sound(wav(r, "push", "3"), sr=48000), "push/3"),
 }
 
@@ -177,8 +192,8 @@ def test_the_cases_are_at_least_30_different_corruptions(templates, tmp_path):
 
     def tree(root: Path) -> str:
         h = hashlib.sha256()
-        for f in sorted(p for p in root.rglob("*") if p.is_file()):
-            h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+        for f in sorted(root.rglob("*")):       # folders count too: a frame replaced by a folder is a corruption
+            h.update(str(f.relative_to(root)).encode() + b"\0" + (f.read_bytes() if f.is_file() else b"/\0"))
         return h.hexdigest()
 
     pristine = {kind: tree(t.root) for kind, t in templates.items()}

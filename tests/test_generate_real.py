@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
-
 from fake_producer import assert_dataset_readable, dataset_snapshot
+
 from fino_sim.data import layout
 from fino_sim.data.fixtures import check_reference_walk
 

@@ -3,6 +3,7 @@ import json
 import math
 import shutil
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,18 +17,20 @@ from fino_sim.data import layout as L
 from fino_sim.data import preprocess as P
 from fino_sim.data.fixtures import OUTSIDE_CROP, make_generated_like_fixture, make_real_fixture
 from fino_sim.data.preprocess import AugmentConfig, PreprocessConfig
-from fino_sim.data.reader import (AnnotationRow, DatasetError, FailureDataset, SkippedBagsWarning, SplitConfig,
-                                  parse_annotation, read_annotation, reference_split)
+from fino_sim.data.reader import (
+    AnnotationRow,
+    DatasetError,
+    FailureDataset,
+    SkippedBagsWarning,
+    SplitConfig,
+    parse_annotation,
+    read_annotation,
+    reference_split,
+)
 
 # The five label files released with FAILURE (FINO-Net repository, annotation.zip; MIT licence,
-# copyright 2020 Arda Inceoglu), byte for byte: put_in ends with a blank line, the others without a newline.
-REAL_LABEL_FILES = {
-    "place": "name,label\n7,1\n8,1\n10,1\n11,1\n12,1\n14,1\n16,1\n20,1\n21,1\n23,1\n24,1\n25,1\n30,1\n31,1\n33,1\n34,1\n36,1\n38,1\n39,1\n45,1\n46,1\n47,1\n48,1\n27,1\n40,1\n41,1\n42,1\n5,1\n17,1\n18,1\n26,1\n44,1\n13,0\n15,0\n19,0\n22,0\n29,0\n3,0\n32,0\n35,0\n37,0\n4,0\n43,1\n49,0\n50,0\n6,0\n9,0",
-    "pour": "name,label\n10,1\n11,1\n12,1\n13,1\n14,1\n15,1\n16,1\n20,1\n21,1\n22,1\n25,1\n26,1\n27,1\n29,1\n30,1\n33,1\n36,1\n37,1\n38,1\n39,1\n40,1\n42,1\n43,1\n44,1\n45,0\n47,1\n48,0\n49,1\n50,1\n51,1\n52,1\n55,1\n57,1\n59,1\n60,1\n61,1\n64,1\n65,1\n66,1\n67,1\n1,1\n2,0\n3,0\n4,0\n5,1\n6,1\n7,0\n8,0\n9,1\n17,0\n18,0\n19,0\n23,0\n24,0\n28,0\n31,0\n32,0\n34,0\n35,0\n41,0\n46,0\n53,0\n54,0\n56,0\n58,0\n62,0\n63,0",
-    "push": "name,label\n4,1\n5,1\n6,1\n7,0\n8,1\n9,0\n10,0\n11,0\n12,1\n13,1\n14,1\n15,1\n16,1\n18,1\n19,0\n20,0\n21,1\n22,1\n23,1\n24,1\n25,0\n26,1\n27,1\n28,1\n29,1\n30,1\n31,0\n32,0\n33,1\n34,0\n35,0\n36,0",
-    "put_in": "name,label\n1,1\n2,1\n3,1\n4,1\n6,1\n7,1\n10,1\n11,1\n12,1\n14,1\n16,1\n18,1\n19,1\n20,1\n21,1\n22,1\n24,1\n25,1\n26,1\n27,1\n31,1\n32,1\n33,1\n34,1\n35,1\n39,1\n47,1\n49,1\n51,1\n52,1\n55,1\n56,1\n57,1\n5,0\n8,0\n9,0\n13,0\n15,0\n17,0\n23,0\n29,0\n30,0\n36,0\n37,0\n38,0\n40,0\n41,0\n42,0\n43,0\n44,0\n45,0\n46,0\n48,0\n50,0\n53,0\n54,0\n\n",
-    "put_on": "name,label\n1,0\n2,1\n3,1\n4,1\n5,0\n6,1\n7,1\n8,1\n9,0\n10,0\n11,0\n12,1\n13,0\n14,1\n15,1\n16,1\n17,1\n18,1\n19,1\n20,0\n21,1\n22,1\n23,1\n24,0\n25,0\n26,1\n27,1\n28,1\n29,1\n30,1\n31,0\n32,1\n33,1\n34,0\n35,1\n36,1\n37,0\n38,1\n39,1\n40,1\n41,1\n42,1\n43,1\n44,1\n45,1\n46,1\n47,0\n48,0\n49,0\n50,1",
-}
+# copyright 2020 Arda Inceoglu), vendored byte for byte in tests/data/failure_annotations.
+LABELS = Path(__file__).parent / "data" / "failure_annotations"
 # successes, failures per file (FAILURE README table)
 REAL_COUNTS = {"place": (14, 33), "pour": (25, 42), "push": (12, 20), "put_in": (23, 33), "put_on": (15, 35)}
 
@@ -55,17 +58,19 @@ def frame_ids(rgb: torch.Tensor) -> list[int]:
 
 # ---- annotation files ----------------------------------------------------------------------------
 
-def test_released_label_files_parse_with_their_counts(tmp_path):
+def test_released_label_files_parse_with_their_counts():
     total = 0
-    for action, text in REAL_LABEL_FILES.items():
-        path = tmp_path / f"{action}_annotation.txt"
-        path.write_text(text)
+    for action, (n0, n1) in REAL_COUNTS.items():
+        path = LABELS / f"{action}_annotation.txt"
+        data = path.read_bytes()           # as released: put_in ends with a blank line, the others without a newline
+        assert data.endswith(b"\n\n") if action == "put_in" else not data.endswith(b"\n")
         rows = parse_annotation(path)
         labels = [r.label for r in rows]
-        assert (labels.count(0), labels.count(1)) == REAL_COUNTS[action]
-        assert all(r.start is None for r in rows)
+        assert (labels.count(0), labels.count(1)) == (n0, n1)
+        assert all(r.start is None and r.bag == r.name for r in rows)
         total += len(rows)
     assert total == 252
+    assert "Copyright (c) 2020 Arda Inceoglu" in (LABELS / "LICENSE").read_text()
 
 
 def test_both_annotation_forms_blank_lines_crlf_and_bom(tmp_path):
@@ -76,12 +81,27 @@ def test_both_annotation_forms_blank_lines_crlf_and_bom(tmp_path):
     assert parse_annotation(p) == [AnnotationRow("7", 0, None, 2)]
 
 
+def test_suffixed_names_key_by_the_bag_number(tmp_path):
+    p = tmp_path / "a.txt"
+    p.write_text("name,label,start\n12_1030328257,1,2.5\n3_x_y,0,-1\n007,0,-1\n")
+    rows = parse_annotation(p)
+    assert [(r.name, r.bag) for r in rows] == [("12_1030328257", "12"), ("3_x_y", "3"), ("007", "7")]
+    for bad in ("12_", "_12", "x_12", "12 3", "12.0"):
+        p.write_text(f"name,label\n{bad},1\n")
+        expected = rf"line 2: name '{bad}'; expected a bag number \(12\) or <bag>_<suffix>"
+        with pytest.raises(DatasetError, match=expected):
+            parse_annotation(p)
+
+
 def test_duplicate_rows_drop_the_bag_and_name_both_lines(tmp_path):
     p = tmp_path / "a.txt"
     p.write_text("name,label\n1,1\n2,0\n1,0\n")
     rows, errors = read_annotation(p)
     assert [r.name for r in rows] == ["2"]
     assert errors[0][0] == "1" and "lines 2, 4" in errors[0][1] and str(p) in errors[0][1]
+    p.write_text("name,label\n1_5,1\n2_6,0\n1_9,0\n")           # one bag under two suffixes
+    rows, errors = read_annotation(p)
+    assert [r.bag for r in rows] == ["2"] and errors[0][0] == "1" and "(1_5, 1_9)" in errors[0][1]
 
 
 # ---- the real-data path --------------------------------------------------------------------------
@@ -129,19 +149,26 @@ def test_real_frames_are_cropped_to_the_table_box_and_skip_occluded_frames(real_
         assert torch.equal(item["rgb"][0], torch.from_numpy(expected.transpose(2, 0, 1)))
 
 
-def test_depth_is_scaled_by_each_frames_maximum(real_fx):
+def test_depth_is_scaled_by_each_whole_frames_maximum(real_fx):
     ds = quiet(real_fx.root, split="all", modalities=("depth",))
     item, rec = ds[0], ds.episodes[0]
-    assert torch.allclose(item["depth"].amax(dim=(1, 2, 3)), torch.full((8,), 255.0))
     raw = tifffile.imread(rec.depth[int(item["frames"][0])])
     left, top, right, bottom = CROP_BOX
     crop = raw[top:bottom, left:right].astype(np.float32)
-    assert torch.allclose(item["depth"][0, 0], torch.from_numpy(crop / crop.max() * 255))
-    unit = quiet(real_fx.root, split="all", modalities=("depth",), preprocess=PreprocessConfig(depth_max=1.0))
-    assert math.isclose(float(unit[0]["depth"].max()), 1.0)
+    # the default: d / max of the whole 640x480 frame, float, in [0, 1]
+    assert torch.allclose(item["depth"][0, 0], torch.from_numpy(crop / np.float32(raw.max())))
+    assert float(item["depth"].max()) < 1.0 and raw.max() > crop.max()          # the frame's max lies outside the crop
+    by_crop = quiet(real_fx.root, split="all", modalities=("depth",), preprocess=PreprocessConfig(depth_peak="crop"))[0]
+    assert torch.allclose(by_crop["depth"].amax(dim=(1, 2, 3)), torch.ones(8))
+    scaled = quiet(real_fx.root, split="all", modalities=("depth",), preprocess=PreprocessConfig(depth_max=255.0))[0]
+    assert torch.allclose(scaled["depth"], item["depth"] * 255)
+    q = P.scale_depth(raw[None], 1.0, uint8=True)[0][top:bottom, left:right]
+    as_reference = np.uint8(raw / raw.max() * 255)[top:bottom, left:right].astype(np.float32) / np.float32(255)
+    np.testing.assert_array_equal(q, as_reference)
+    assert len(np.unique(q)) < len(np.unique(crop))
 
 
-def test_mfcc_is_the_reference_librosa_call_padded_or_clipped(real_fx):
+def test_mfcc_is_the_reference_librosa_call_padded_or_clipped_at_the_front(real_fx):
     import librosa
     import soundfile as sf
 
@@ -151,10 +178,42 @@ def test_mfcc_is_the_reference_librosa_call_padded_or_clipped(real_fx):
     n = ref.shape[1]
     assert n == 1 + len(samples) // 512
     audio = ds[0]["audio"].numpy()
-    np.testing.assert_array_equal(audio[:, :n], ref)
-    assert not audio[:, n:].any()
-    clipped = quiet(real_fx.root, split="all", modalities=("audio",), preprocess=PreprocessConfig(n_windows=10))
-    np.testing.assert_array_equal(clipped[0]["audio"].numpy(), ref[:, :10])
+    assert audio.shape == (20, 3500) and audio.dtype == np.float32
+    np.testing.assert_array_equal(audio[:, -n:], ref)              # the default: front padding, floats kept
+    assert not audio[:, :-n].any()
+    post = quiet(real_fx.root, split="all", modalities=("audio",), preprocess=PreprocessConfig(mfcc_padding="post"))
+    np.testing.assert_array_equal(post[0]["audio"].numpy()[:, :n], ref)
+    front = quiet(real_fx.root, split="all", modalities=("audio",), preprocess=PreprocessConfig(n_windows=10))
+    np.testing.assert_array_equal(front[0]["audio"].numpy(), ref[:, -10:])   # truncation keeps the last windows
+    back = quiet(real_fx.root, split="all", modalities=("audio",),
+                 preprocess=PreprocessConfig(n_windows=10, mfcc_truncating="post"))
+    np.testing.assert_array_equal(back[0]["audio"].numpy(), ref[:, :10])
+    ints = quiet(real_fx.root, split="all", modalities=("audio",), preprocess=PreprocessConfig(mfcc_dtype="int32"))
+    np.testing.assert_array_equal(ints[0]["audio"].numpy()[:, -n:], np.trunc(ref))
+    assert not np.array_equal(np.trunc(ref), ref)
+
+
+def test_pad_sequences_has_keras_semantics():
+    seqs = [np.array([1.7, -2.9, 3.2]), np.array([4.0]), np.array([])]
+    np.testing.assert_array_equal(P.pad_sequences(seqs, maxlen=2), [[-2, 3], [0, 4], [0, 0]])     # pre/pre, int32
+    assert P.pad_sequences(seqs).dtype == np.int32 and P.pad_sequences(seqs).shape == (3, 3)
+    post = P.pad_sequences(seqs, maxlen=2, padding="post", truncating="post")
+    np.testing.assert_array_equal(post, [[1, -2], [4, 0], [0, 0]])
+    floats = P.pad_sequences(seqs, maxlen=4, dtype="float64", value=-1.0)
+    np.testing.assert_array_equal(floats[0], [-1.0, 1.7, -2.9, 3.2])
+    steps = P.pad_sequences([np.arange(10.0).reshape(5, 2)], maxlen=3)
+    assert steps.shape == (1, 3, 2) and steps[0].tolist() == [[4, 5], [6, 7], [8, 9]]
+    with pytest.raises(ValueError, match="padding"):
+        P.pad_sequences(seqs, padding="middle")
+
+
+def test_crop_pads_outside_the_frame_as_pil_does():
+    rgb = np.random.default_rng(0).integers(0, 256, (224, 224, 3), dtype=np.uint8)
+    ours = P.crop(rgb, CROP_BOX)
+    np.testing.assert_array_equal(ours, np.asarray(Image.fromarray(rgb).crop(CROP_BOX)))
+    assert ours.shape == (224, 224, 3) and not ours[64:].any() and not ours[:, 4:].any()
+    assert P.crop_padding(224, 224, CROP_BOX) == pytest.approx(1 - 4 * 64 / 224 ** 2)
+    assert P.crop_padding(640, 480, CROP_BOX) == 0
 
 
 def test_annotations_folder_of_released_file_names(real_fx, tmp_path):
@@ -166,10 +225,8 @@ def test_annotations_folder_of_released_file_names(real_fx, tmp_path):
 
 def test_real_scale_index_of_all_252_released_bags(tmp_path):
     """Every released row indexed, split 70/30 per action and label (index only: placeholder frames)."""
-    ann = tmp_path / "labels"
-    ann.mkdir()
-    for action, text in REAL_LABEL_FILES.items():
-        (ann / f"{action}_annotation.txt").write_text(text)
+    ann = LABELS
+    for action in REAL_COUNTS:
         for row in parse_annotation(ann / f"{action}_annotation.txt"):
             bag = L.rgb_dir(tmp_path / "d", action, row.name)
             bag.mkdir(parents=True)
@@ -223,7 +280,9 @@ def test_same_seed_same_sample_other_seed_or_epoch_other_frames(gen_fx):
     for i in range(len(a)):
         x, y = a[i], b[i]
         assert all(torch.equal(x[k], y[k]) for k in ("rgb", "depth", "audio", "frames"))
-    draws = lambda ds: [tuple(ds[i]["frames"].tolist()) for i in range(len(ds))]
+    def draws(ds):
+        return [tuple(ds[i]["frames"].tolist()) for i in range(len(ds))]
+
     a = FailureDataset(gen_fx.root, split="all", seed=3, modalities=("depth",))
     base = draws(a)
     assert draws(FailureDataset(gen_fx.root, split="all", seed=4, modalities=("depth",))) != base
@@ -245,16 +304,20 @@ def test_augmentation_is_seeded_and_consistent_across_rgb_and_depth(gen_fx):
     plain = FailureDataset(gen_fx.root, split="all", modalities=("rgb", "depth"))[0]
     flip_only = FailureDataset(gen_fx.root, split="all", modalities=("rgb", "depth"),
                                augment=AugmentConfig(jitter_p=0.0, flip_p=1.0))[0]
-    assert torch.equal(flip_only["rgb"], plain["rgb"].flip(-1)) and torch.equal(flip_only["depth"], plain["depth"].flip(-1))
+    assert torch.equal(flip_only["rgb"], plain["rgb"].flip(-1))
+    assert torch.equal(flip_only["depth"], plain["depth"].flip(-1))
     vertical = FailureDataset(gen_fx.root, split="all", modalities=("rgb", "depth"),
                               augment=AugmentConfig(jitter_p=0.0, flip_p=1.0, flip="vertical"))[0]
     assert torch.equal(vertical["depth"], plain["depth"].flip(-2))
-    both = lambda: FailureDataset(gen_fx.root, split="all", modalities=("rgb", "depth"),
-                                  augment=AugmentConfig(jitter_p=1.0, flip_p=1.0))[0]
+    def both():
+        return FailureDataset(gen_fx.root, split="all", modalities=("rgb", "depth"),
+                              augment=AugmentConfig(jitter_p=1.0, flip_p=1.0))[0]
+
     x, y = both(), both()
     assert torch.equal(x["rgb"], y["rgb"]) and torch.equal(x["depth"], plain["depth"].flip(-1))
     assert not torch.equal(x["rgb"], plain["rgb"].flip(-1)) and 0 <= float(x["rgb"].min()) <= float(x["rgb"].max()) <= 1
-    none = FailureDataset(gen_fx.root, split="all", modalities=("rgb",), augment=AugmentConfig(jitter_p=0.0, flip_p=0.0))[0]
+    none = FailureDataset(gen_fx.root, split="all", modalities=("rgb",),
+                          augment=AugmentConfig(jitter_p=0.0, flip_p=0.0))[0]
     assert torch.equal(none["rgb"], plain["rgb"])
 
 
@@ -305,7 +368,8 @@ def test_reference_split_per_label_70_30_with_validation_from_train():
     assert reference_split(list(reversed(rows(14, 33)))) == split                  # row order does not matter
     assert reference_split(rows(14, 33), SplitConfig(seed=7)) != split
     no_val = reference_split(rows(14, 33), SplitConfig(val_fraction=0.0))
-    assert "val" not in no_val.values() and [k for k, v in no_val.items() if v == "test"] == [k for k, v in split.items() if v == "test"]
+    assert "val" not in no_val.values()
+    assert [k for k, v in no_val.items() if v == "test"] == [k for k, v in split.items() if v == "test"]
 
 
 def test_linked_bags_share_a_split():
@@ -316,7 +380,8 @@ def test_linked_bags_share_a_split():
 
 def test_dataset_splits_are_disjoint_and_cover_everything(gen_fx, real_fx):
     for root in (gen_fx.root, real_fx.root):
-        keys = {s: {r.key for r in quiet(root, split=s, modalities=("rgb",)).episodes} for s in ("train", "val", "test", "all")}
+        keys = {s: {r.key for r in quiet(root, split=s, modalities=("rgb",)).episodes}
+                for s in ("train", "val", "test", "all")}
         assert keys["train"] | keys["val"] | keys["test"] == keys["all"]
         assert not (keys["train"] & keys["test"]) and not (keys["val"] & (keys["train"] | keys["test"]))
     split = {r.key: r.split for r in FailureDataset(gen_fx.root, split="all").episodes}
@@ -392,5 +457,114 @@ def test_generated_episode_recorded_without_audio_is_a_reported_skip(gen_fx, tmp
 
 def test_public_names():
     assert fino_sim.data.FailureDataset is FailureDataset
-    assert PreprocessConfig.reference() == PreprocessConfig() and PreprocessConfig().crop_box == CROP_BOX
+    assert PreprocessConfig().crop_box == PreprocessConfig.reference().crop_box == CROP_BOX
     assert issubclass(DatasetError, ValueError)
+
+
+def test_reference_config_differs_from_the_default_only_where_documented():
+    ref, default = PreprocessConfig.reference(), PreprocessConfig()
+    differ = {k for k, v in ref.to_dict().items() if default.to_dict()[k] != v}
+    assert differ == {"use_recorded_phases", "crop_frame_size", "depth_uint8", "mfcc_dtype"}
+    assert (ref.crop_frame_size, ref.depth_uint8, ref.mfcc_dtype) == (None, True, "int32")
+    assert ref.use_recorded_phases is False and default.rgb_max == default.depth_max == 1.0
+    assert (default.mfcc_padding, default.mfcc_truncating) == ("pre", "pre")
+    for name in ("use_recorded_phases", "crop_frame_size", "depth_uint8", "mfcc_dtype"):
+        assert name.split("_")[0] in (PreprocessConfig.__doc__ + PreprocessConfig.reference.__doc__).lower()
+    for bad in (dict(depth_peak="mean"), dict(mfcc_padding="both"), dict(mfcc_dtype="int8"), dict(depth_uint8=1),
+                dict(crop_frame_size=None, crop_box=(-1, 0, 10, 10))):
+        with pytest.raises(ValueError):
+            PreprocessConfig(**bad)
+
+
+# ---- annotation names: <bag> and <bag>_<suffix> --------------------------------------------------
+
+def test_suffixed_names_read_like_plain_ones(tmp_path):
+    suffixed = make_generated_like_fixture(tmp_path / "suffixed")
+    plain = make_generated_like_fixture(tmp_path / "plain", names="plain")
+    assert L.annotation_path(suffixed.root, "place").read_text().splitlines()[1] == "1_0,1,1.2"
+    assert L.annotation_path(plain.root, "place").read_text().splitlines()[1] == "1,1,1.2"
+    a, b = FailureDataset(suffixed.root, split="all"), FailureDataset(plain.root, split="all")
+    assert [r.key for r in a.episodes] == [r.key for r in b.episodes] == sorted(
+        (f"{e.task}/{e.bag}" for e in suffixed.episodes), key=lambda k: (k.split("/")[0], int(k.split("/")[1])))
+    sources = {r.key: r.phase_source for r in a.episodes}
+    assert sources == {r.key: r.phase_source for r in b.episodes}
+    with_phases = {f"{e.task}/{e.bag}" for e in suffixed.episodes if e.phases}
+    assert {k for k, v in sources.items() if v == "recorded"} == with_phases
+    assert [r.name for r in a.episodes] == [suffixed.episode(r.task, r.bag).name for r in a.episodes]
+    assert all(r.name == r.bag for r in b.episodes)
+    for split in ("train", "val", "test"):
+        assert ({r.key for r in FailureDataset(suffixed.root, split=split).episodes}
+                == {r.key for r in FailureDataset(plain.root, split=split).episodes})
+    assert {r.key: r.split for r in a.episodes} == {r.key: r.split for r in b.episodes}
+    for i in range(len(a)):
+        x, y = a[i], b[i]
+        assert x["bag"] == y["bag"] and all(torch.equal(x[k], y[k]) for k in ("rgb", "depth", "audio", "frames"))
+
+
+def test_a_suffixed_bag_without_folder_and_a_folder_without_row_name_the_bag(gen_fx, tmp_path):
+    root = tmp_path / "sim"
+    shutil.copytree(gen_fx.root, root)
+    ann = L.annotation_path(root, "place")
+    ann.write_text(ann.read_text().replace("\n3_2,1,", "\n9_77,1,"))
+    ds = quiet(root, split="all", on_error="skip")
+    reasons = {f"{t}/{b}": r for t, b, r in ds.skipped}
+    assert set(reasons) == {"place/9", "place/3"}
+    assert "bag 9 (name 9_77) has no folder" in reasons["place/9"] and "bag folder" in reasons["place/3"]
+
+
+# ---- network_inputs: the one path from arrays to tensors -----------------------------------------
+
+@pytest.mark.filterwarnings("ignore:.*outside its 224x224 frames")
+@pytest.mark.parametrize("kind, augment", [("gen", None), ("real", None),
+                                           ("gen", AugmentConfig(jitter_p=1.0, flip_p=1.0)),
+                                           ("real", AugmentConfig(jitter_p=1.0, flip_p=1.0, flip="vertical"))])
+def test_network_inputs_give_the_datasets_tensors(kind, augment, gen_fx, real_fx, tmp_path):
+    import soundfile as sf
+
+    fx = gen_fx if kind == "gen" else real_fx
+    for cfg in (PreprocessConfig(), PreprocessConfig.reference(), PreprocessConfig(image_size=112, depth_peak="crop")):
+        ds = quiet(fx.root, split="all", preprocess=cfg, augment=augment, seed=2)
+        for i in (0, len(ds) - 1):
+            rec, item = ds.episodes[i], ds[i]
+            frames = item["frames"].numpy()
+            rgb = np.stack([np.asarray(Image.open(rec.rgb[j]).convert("RGB")) for j in frames])
+            depth = np.stack([tifffile.imread(rec.depth[j]) for j in frames])
+            wave, _ = sf.read(str(rec.audio), dtype="float32")          # floats in [-1, 1]: the same MFCCs
+            aug = None if augment is None else P.draw_augment(augment, ds._rng(rec, 1))
+            out = P.network_inputs(rgb, depth, wave, cfg, aug)
+            assert set(out) == {"rgb", "depth", "audio"}
+            for k in out:
+                assert out[k].dtype == torch.float32 and torch.equal(out[k], item[k]), (kind, cfg, k)
+            size = cfg.image_size
+            assert out["rgb"].shape == (8, 3, size, size) and out["depth"].shape == (8, 1, size, size)
+            assert out["audio"].shape == (20, 3500)
+    only = P.network_inputs(None, depth, None, PreprocessConfig())
+    assert set(only) == {"depth"}
+    assert P.network_inputs(None, None, None, PreprocessConfig()) == {}
+
+
+def test_network_inputs_reject_bad_arrays():
+    cfg, rgb, depth = PreprocessConfig(), np.zeros((2, 8, 8, 3), np.uint8), np.ones((2, 8, 8), np.uint16)
+    for args, match in [((rgb.astype(np.float32), None, None), "rgb must have dtype uint8"),
+                        ((rgb[..., 0], None, None), "rgb must be T x H x W x 3"),
+                        ((None, depth.astype(np.int32), None), "depth must have dtype uint16"),
+                        ((rgb, depth[:1], None), "like the RGB frames"),
+                        ((None, None, np.zeros((10, 2), np.float32)), "mono waveform"),
+                        ((None, None, np.array([np.nan], np.float32)), "finite float waveform")]:
+        with pytest.raises(ValueError, match=match):
+            P.network_inputs(*args, cfg)
+    with pytest.raises(ValueError, match="PreprocessConfig"):
+        P.network_inputs(rgb, None, None, {"image_size": 8})
+    with pytest.raises(ValueError, match="AugmentDraw"):
+        P.network_inputs(rgb, None, None, cfg, AugmentConfig())
+
+
+def test_reference_preprocessing_of_small_frames_is_mostly_padding_and_warns(gen_fx):
+    ds = FailureDataset(gen_fx.root, split="all", preprocess=PreprocessConfig.reference(), modalities=("rgb", "depth"))
+    with pytest.warns(UserWarning, match=r"lies 99\.5 % outside its 224x224 frames.*--size 640"):
+        item = ds[0]
+    assert not item["rgb"][:, :, 64:].any() and not item["depth"][:, :, :, 4:].any()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds[1]                                                         # once per dataset
+        FailureDataset(gen_fx.root, split="all", modalities=("rgb",))[0]   # the default does not crop 224x224 frames

@@ -3,19 +3,31 @@ from __future__ import annotations
 
 import fcntl
 import json
+import re
+import shutil
 import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
 import soundfile
 import tifffile
+from fake_producer import dataset_snapshot, fake_episode
 from PIL import Image
 
-from fake_producer import dataset_snapshot, fake_episode
 from fino_sim.data import layout, writer
-from fino_sim.data.generate import (LOCK_FILE, GenerateConfig, episode_seed, generate, plan_episode, plan_task,
-                                    run_job, summary_line)
+from fino_sim.data.fixtures import make_generated_like_fixture, make_real_fixture
+from fino_sim.data.generate import (
+    LOCK_FILE,
+    GenerateConfig,
+    episode_seed,
+    generate,
+    plan_episode,
+    plan_task,
+    run_job,
+    summary_line,
+)
 from fino_sim.data.show import contact_sheet, show_episode
 from fino_sim.data.stats import dataset_stats, format_stats
 from fino_sim.failures import FailureSpec
@@ -43,7 +55,8 @@ def test_write_episode_round_trips_every_piece(tmp_path):
         assert float(p.with_suffix(".txt").read_text()) == pytest.approx(ep.timestamps[i], abs=1e-6)
         depth = tifffile.imread(layout.depth_dir(tmp_path, "pour", 3) / f"{p.stem}.tiff")
         assert depth.dtype == np.uint16 and np.array_equal(depth, ep.depth[i])
-        assert np.array_equal(np.asarray(Image.open(layout.depth_dir(tmp_path, "pour", 3) / f"{p.stem}.tiff")), ep.depth[i])
+        with_pil = np.asarray(Image.open(layout.depth_dir(tmp_path, "pour", 3) / f"{p.stem}.tiff"))
+        assert np.array_equal(with_pil, ep.depth[i])
     info = soundfile.info(layout.audio_path(tmp_path, "pour", 3))
     assert (info.samplerate, info.channels, info.subtype) == (16000, 1, "PCM_16")
     audio, _ = soundfile.read(layout.audio_path(tmp_path, "pour", 3), dtype="float32")
@@ -107,7 +120,8 @@ def test_remove_partial_deletes_only_uncommitted_pieces(tmp_path):
     writer.write_episode(tmp_path, _valid_episode(seed=2), 2)
     layout.meta_path(tmp_path, "pour", 2).unlink()           # as if killed before the commit marker
     removed = writer.remove_partial(tmp_path)
-    assert {p.relative_to(tmp_path).as_posix() for p in removed} == {"imgs_awb/pour/2", "depth_imgs/pour/2", "audio/pour/2.wav"}
+    expected = {"imgs_awb/pour/2", "depth_imgs/pour/2", "audio/pour/2.wav"}
+    assert {p.relative_to(tmp_path).as_posix() for p in removed} == expected
     assert layout.rgb_dir(tmp_path, "pour", 1).is_dir() and layout.audio_path(tmp_path, "pour", 1).is_file()
 
 
@@ -124,7 +138,7 @@ def test_rebuild_indexes_from_meta_files(tmp_path):
     writer.rebuild_indexes(tmp_path)
     rows = layout.annotation_path(tmp_path, "pour").read_text().splitlines()
     onset = json.loads(layout.meta_path(tmp_path, "pour", 2).read_text())["onset"]
-    assert rows == ["name,label,start", "1,0,-1", f"2,1,{onset:.6f}"]
+    assert rows == ["name,label,start", "1_3,0,-1", f"2_1,1,{onset:.6f}"]          # <bag>_<seed>
     lines = [json.loads(line) for line in (tmp_path / layout.EPISODES_FILE).read_text().splitlines()]
     assert [(r["task"], r["bag"]) for r in lines] == [("pour", 1), ("pour", 2)]
     info = json.loads((tmp_path / layout.DATASET_FILE).read_text())
@@ -169,7 +183,8 @@ def test_config_normalises_tasks_modes_and_severity(tmp_path):
 def test_plan_is_a_pure_function_of_config_task_index(tmp_path):
     cfg = _cfg(tmp_path, n=40, twins=True, severity="0.4:0.6", modes="spill,collision", tasks="pour")
     plans = plan_task(cfg, "pour")
-    assert plans == plan_task(_cfg(tmp_path, n=40, twins=True, severity="0.4:0.6", modes="spill,collision", tasks="pour", workers=2), "pour")
+    again = _cfg(tmp_path, n=40, twins=True, severity="0.4:0.6", modes="spill,collision", tasks="pour", workers=2)
+    assert plans == plan_task(again, "pour")
     assert plan_episode(cfg, "pour", 17) == plans[17]
     assert len({p["seed"] for p in plans}) == 40
     injected = [p for p in plans if p["failure"]]
@@ -221,8 +236,9 @@ def test_generate_writes_consistent_indexes_twins_and_retries(tmp_path):
         rows = layout.annotation_path(root, t).read_text().splitlines()
         assert rows[0] == "name,label,start" and len(rows) == 1 + sum(k[0] == t for k in metas)
         for row in rows[1:]:
-            bag, label, start = row.split(",")
-            assert int(label) == metas[(t, int(bag))]["label"]
+            name, label, start = row.split(",")
+            bag, seed = name.split("_")
+            assert int(label) == metas[(t, int(bag))]["label"] and int(seed) == metas[(t, int(bag))]["seed"]
             assert (float(start) == -1) == (label == "0")
     lines = [json.loads(s) for s in (root / layout.EPISODES_FILE).read_text().splitlines()]
     assert [(r["task"], r["bag"]) for r in lines] == sorted(metas)
@@ -243,7 +259,8 @@ def test_any_episode_regenerates_alone(tmp_path):
     job = {**plan, "failure": plan["failure"] and plan["failure"].to_dict(), "stage": [plan["bag"]],
            "retry_seeds": [episode_seed(cfg, "put_in", 3, k) for k in range(1, 11)]}
     alone = tmp_path / "alone"
-    [meta] = run_job(job, str(alone), fake_episode, dict(robot="Baxter", size=32, fps=10.0, render=True, arm_camera=False), 10)
+    kwargs = dict(robot="Baxter", size=32, fps=10.0, render=True, arm_camera=False)
+    [meta] = run_job(job, str(alone), fake_episode, kwargs, 10)
     writer.commit_staged(alone, "put_in", meta["bag"])
     full, single = dataset_snapshot(tmp_path / "data"), dataset_snapshot(alone)
     assert single and all(full[k] == v for k, v in single.items())
@@ -258,7 +275,8 @@ def test_resume_keeps_complete_episodes_and_refuses_other_configs(tmp_path):
     assert dataset_snapshot(tmp_path / "data") == before
     info = json.loads((tmp_path / "data" / layout.DATASET_FILE).read_text())
     assert [r["workers"] for r in info["runs"]] == [1, 2]
-    with pytest.raises(ValueError, match=r"seed \(existing 5, requested 6\).*n \(existing 3, requested 4\)|n \(existing 3, requested 4\).*seed"):
+    both = r"seed \(existing 5, requested 6\).*n \(existing 3, requested 4\)|n \(existing 3, requested 4\).*seed"
+    with pytest.raises(ValueError, match=both):
         generate(_cfg(tmp_path, n=4, seed=6), episode_fn=fake_episode, progress=False)
     with pytest.raises(ValueError, match=r"size \(existing 32, requested 64\)"):
         generate(_cfg(tmp_path, n=3, size=64), episode_fn=fake_episode, progress=False)
@@ -312,7 +330,8 @@ def test_stats_count_labels_types_onsets_and_near_misses(tmp_path):
     assert sum(row["by_label_type"]["failure"].values()) == row["failure"]
     assert row["by_label_type"]["success"] == {"-": row["success"]}
     onsets = sorted(m["onset"] for m in pour if m["label"] == 1)
-    assert row["onset"]["min"] == onsets[0] and row["onset"]["max"] == onsets[-1] and sum(row["onset"]["hist"]) == len(onsets)
+    assert row["onset"]["min"] == onsets[0] and row["onset"]["max"] == onsets[-1]
+    assert sum(row["onset"]["hist"]) == len(onsets)
     assert row["mean_frames"] == 10 and row["mean_duration_s"] == 1.0
     t = stats["total"]
     assert t["near_miss_share"] == pytest.approx(t["near_miss"] / t["injected"]) and t["twins"] > 0
@@ -327,15 +346,20 @@ def test_stats_fall_back_to_annotation_files(tmp_path):
     stats = dataset_stats(tmp_path)
     assert stats["source"] == "annotation" and stats["tasks"]["push"]["failure"] == 2
     (folder / layout.ANNOTATION_FILE).write_text("name,label\n1,maybe\n")
-    with pytest.raises(ValueError, match=r"annotation.txt:2"):
+    with pytest.raises(ValueError, match=r"annotation.txt: line 2: bag 1: label 'maybe'"):
         dataset_stats(tmp_path)
 
 
 def test_show_episode_gif_and_audio_plot(tmp_path, monkeypatch, capsys):
-    generate(_cfg(tmp_path, n=3, tasks="pour", failure_rate=1.0, severity="0.9:1.0"), episode_fn=fake_episode, progress=False)
+    cfg = _cfg(tmp_path, n=3, tasks="pour", failure_rate=1.0, severity="0.9:1.0")
+    generate(cfg, episode_fn=fake_episode, progress=False)
     calls = []
     fake_plot = types.ModuleType("fino_sim.sensors.audio_plot")
-    fake_plot.plot_audio = lambda audio, sr, events, path, title=None, onset=None: (calls.append((len(audio), sr, events, title, onset)), open(path, "wb").write(b"png"))
+    def plot_audio(audio, sr, events, path, title=None, onset=None):
+        calls.append((len(audio), sr, events, title, onset))
+        open(path, "wb").write(b"png")
+
+    fake_plot.plot_audio = plot_audio
     monkeypatch.setitem(sys.modules, "fino_sim.sensors.audio_plot", fake_plot)
     paths = show_episode(tmp_path / "data", "pour/2", tmp_path / "show")
     gif = Image.open(paths["gif"])
@@ -362,4 +386,90 @@ def test_contact_sheet_grid(tmp_path):
 
 def test_workers_need_an_importable_producer(tmp_path):
     with pytest.raises(ValueError, match="cannot be sent to worker processes"):
-        generate(_cfg(tmp_path, workers=2), episode_fn=lambda task, seed, **kw: fake_episode(task, seed, **kw), progress=False)
+        generate(_cfg(tmp_path, workers=2), episode_fn=lambda task, seed, **kw: fake_episode(task, seed, **kw),
+                 progress=False)
+
+
+# ----------------------------------------------------------------------------- annotation names and the reference crop
+LABELS = Path(__file__).parent / "data" / "failure_annotations"
+
+
+def test_generated_names_key_by_bag_recorded_phases_and_the_plain_name_split(tmp_path):
+    from fino_sim.data.reader import FailureDataset
+
+    generate(_cfg(tmp_path, n=8, twins=True, failure_rate=0.6), episode_fn=fake_episode, progress=False)
+    root, plain = tmp_path / "data", tmp_path / "plain"
+    shutil.copytree(root, plain)
+    for t in ("pour", "push"):
+        ann = layout.annotation_path(plain, t)
+        lines = ann.read_text().splitlines()
+        assert all(re.fullmatch(r"\d+_\d+,[01],\S+", x) for x in lines[1:])
+        ann.write_text("\n".join([lines[0]] + [re.sub(r"^(\d+)_\d+,", r"\1,", x) for x in lines[1:]]) + "\n")
+    suffixed, plain_ds = FailureDataset(root, split="all"), FailureDataset(plain, split="all")
+    metas = writer.load_metas(root)
+    assert len(suffixed) == len(metas) and {r.phase_source for r in suffixed.episodes} == {"recorded"}
+    assert all(r.name == f"{r.bag}_{metas[(r.task, int(r.bag))]['seed']}" for r in suffixed.episodes)
+    assert {r.key: r.split for r in suffixed.episodes} == {r.key: r.split for r in plain_ds.episodes}
+    for r in suffixed.episodes:
+        partner = metas[(r.task, int(r.bag))]["twin"]
+        if partner:
+            pair = [x for x in suffixed.episodes if x.task == r.task and int(x.bag) in partner.values()]
+            assert len(pair) == 2 and {x.split for x in pair} == {r.split}
+    for split in ("train", "val", "test"):
+        assert ([r.key for r in FailureDataset(root, split=split).episodes]
+                == [r.key for r in FailureDataset(plain, split=split).episodes])
+
+
+def test_dataset_json_records_whether_the_reference_crop_applies(tmp_path):
+    generate(_cfg(tmp_path, n=1, tasks="pour"), episode_fn=fake_episode, progress=False)
+    info = json.loads((tmp_path / "data" / layout.DATASET_FILE).read_text())
+    assert info["reference_crop"] == {"box": [220, 160, 444, 384], "frame": [32, 32], "applies": False, "padding": 1.0}
+    writer.rebuild_indexes(tmp_path / "data")
+    assert json.loads((tmp_path / "data" / layout.DATASET_FILE).read_text())["reference_crop"] == info["reference_crop"]
+    full = {"box": [220, 160, 444, 384], "frame": [640, 480], "applies": True, "padding": 0.0}
+    assert writer.reference_crop(640) == full
+    assert writer.reference_crop(224)["padding"] == round(1 - 4 * 64 / 224 ** 2, 4) == 0.9949
+
+
+def test_stats_on_the_released_label_files_the_real_layout_and_plain_names(tmp_path):
+    released = dataset_stats(LABELS)
+    assert released["source"] == "annotation" and released["total"]["n"] == 252
+    assert {t: (r["success"], r["failure"]) for t, r in released["tasks"].items()} == {
+        "push": (12, 20), "place": (14, 33), "pour": (25, 42), "put_in": (23, 33), "put_on": (15, 35)}
+    assert released["tasks"]["pour"]["by_label_type"]["failure"] == {"unknown": 42}
+    assert "252 episodes, 89 success / 163 failure" in format_stats(released)
+    real = make_real_fixture(tmp_path / "real", n_frames=3)
+    assert {t: r["n"] for t, r in dataset_stats(real.root)["tasks"].items()} == {"push": 3, "pour": 3}
+    for names in ("plain", "suffixed"):
+        fx = make_generated_like_fixture(tmp_path / names, names=names)          # labels from annotation.txt alone
+        stats = dataset_stats(fx.root)
+        assert stats["source"] == "annotation" and stats["total"]["n"] == 8 and stats["tasks"]["place"]["failure"] == 2
+        assert stats["tasks"]["place"]["onset"]["median"] == pytest.approx(1.2)
+
+
+def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, monkeypatch):
+    calls = []
+    fake_plot = types.ModuleType("fino_sim.sensors.audio_plot")
+    def plot_audio(audio, sr, events, path, title=None, onset=None):
+        calls.append((title, onset))
+        open(path, "wb").write(b"png")
+
+    fake_plot.plot_audio = plot_audio
+    monkeypatch.setitem(sys.modules, "fino_sim.sensors.audio_plot", fake_plot)
+    real = make_real_fixture(tmp_path / "real", n_frames=4)
+    paths = show_episode(real.root, "push/4", tmp_path / "show")
+    assert Image.open(paths["gif"]).n_frames == 4 and calls[-1] == ("push/4: success", None)
+    sheet = contact_sheet(real.root, n=6, out_path=tmp_path / "real_sheet.png")
+    assert Image.open(sheet).size[0] > 96 * 3
+    released = tmp_path / "released"                    # the released label files beside the frames, no annotation.txt
+    shutil.copytree(real.root, released)
+    for t in ("push", "pour"):
+        layout.annotation_path(released, t).unlink()
+        shutil.copy(layout.annotation_path(real.root, t), released / f"{t}_annotation.txt")
+    show_episode(released, "pour/11", tmp_path / "show")
+    assert calls[-1] == ("pour/11: FAILURE", None)
+    for names in ("plain", "suffixed"):
+        fx = make_generated_like_fixture(tmp_path / names, names=names)
+        show_episode(fx.root, "place/3_2" if names == "suffixed" else "place/3", tmp_path / names / "show")
+        assert calls[-1] == ("place/3: FAILURE", pytest.approx(1.2))
+        contact_sheet(fx.root, n=3, out_path=tmp_path / names / "sheet.png")

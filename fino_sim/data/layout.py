@@ -2,7 +2,7 @@
 
     <root>/imgs_awb/<action>/<bag>/<frame>.png     RGB frame
     <root>/imgs_awb/<action>/<bag>/<frame>.txt     the frame's timestamp in seconds
-    <root>/imgs_awb/<action>/annotation.txt        name,label,start  (start = onset s; -1 on success)
+    <root>/imgs_awb/<action>/annotation.txt        name,label,start  (name <bag>_<seed>; start = onset s, -1 on success)
     <root>/depth_imgs/<action>/<bag>/<frame>.tiff  uint16 depth in mm, same base name as the RGB frame
     <root>/audio/<action>/<bag>.wav                16 kHz mono 16-bit PCM
     <root>/arm_imgs/<action>/<bag>/<frame>.png     only with --arm-camera

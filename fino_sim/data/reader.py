@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import stat
 import warnings
 import zlib
@@ -26,6 +25,8 @@ from torch.utils.data import Dataset
 
 from . import layout as L
 from . import preprocess as P
+from .annotations import AnnotationRow, DatasetError, parse_annotation, read_annotation, released_annotation_path
+from .annotations import read_text as _read_text
 from .preprocess import AugmentConfig, PreprocessConfig
 
 __all__ = [
@@ -35,11 +36,6 @@ __all__ = [
 
 MODALITIES = ("rgb", "depth", "audio")
 SPLITS = ("train", "val", "test", "all")
-_HEADERS = (("name", "label"), ("name", "label", "start"))
-
-
-class DatasetError(ValueError):
-    """A dataset file is missing or not what the layout expects; the message names the file."""
 
 
 class MissingAudioError(DatasetError):
@@ -53,87 +49,6 @@ class MissingAudioError(DatasetError):
 
 class SkippedBagsWarning(UserWarning):
     """Bags left out of a FailureDataset, with the reason for each."""
-
-
-# ---- annotation --------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class AnnotationRow:
-    name: str                  # bag number, as written (the bag's folder name)
-    label: int                 # 1 failure, 0 success
-    start: Optional[float]     # failure onset in s (frame clock); None when the file has no start column
-    line: int                  # 1-based line number in the file
-
-
-def _read_text(path: Path, what: str) -> str:
-    try:
-        return path.read_bytes().decode("utf-8-sig")
-    except FileNotFoundError:
-        raise DatasetError(f"missing {what} {path}") from None
-    except UnicodeDecodeError as e:
-        raise DatasetError(f"{what} {path} is not UTF-8 text ({e})") from None
-    except OSError as e:
-        raise DatasetError(f"cannot read {what} {path}: {e}") from None
-
-
-def _parse_row(path: Path, n: int, cols: list[str], header: tuple) -> AnnotationRow:
-    where = f"{path}: line {n}"
-    if len(cols) != len(header):
-        raise DatasetError(f"{where}: {len(cols)} column(s) {','.join(cols)!r}; expected {len(header)} ({','.join(header)})")
-    name, label = cols[0], cols[1]
-    if not re.fullmatch(r"\d+", name):
-        raise DatasetError(f"{where}: name {name!r}; expected a bag number")
-    if label not in ("0", "1"):
-        raise DatasetError(f"{where}: bag {name}: label {label!r}; expected 0 (success) or 1 (failure)")
-    start = None
-    if len(header) == 3:
-        try:
-            start = float(cols[2])
-        except ValueError:
-            raise DatasetError(f"{where}: bag {name}: start {cols[2]!r}; expected a time in seconds (-1 on success)") from None
-        if not math.isfinite(start):
-            raise DatasetError(f"{where}: bag {name}: start {cols[2]!r}; expected a finite time in seconds")
-    return AnnotationRow(name=name, label=int(label), start=start, line=n)
-
-
-def read_annotation(path) -> tuple[list[AnnotationRow], list[tuple[str, str]]]:
-    """Rows of an annotation file and the (bag or 'line N', message) of every bad row.
-
-    Accepts ``name,label`` (the released files) and ``name,label,start``; blank lines (some released
-    files end with one), surrounding spaces and CRLF endings are ignored. A missing file or a bad header
-    raises :class:`DatasetError`.
-    """
-    path = Path(path)
-    lines = _read_text(path, "annotation file").splitlines()
-    numbered = [(i + 1, ln.strip()) for i, ln in enumerate(lines) if ln.strip()]
-    if not numbered:
-        raise DatasetError(f"annotation file {path} is empty; expected a 'name,label[,start]' header and one row per bag")
-    n0, head = numbered[0]
-    header = tuple(c.strip() for c in head.split(","))
-    if header not in _HEADERS:
-        raise DatasetError(f"{path}: line {n0}: header {head!r}; expected 'name,label' or 'name,label,start'")
-    rows, errors = [], []
-    for n, text in numbered[1:]:
-        cols = [c.strip() for c in text.split(",")]
-        try:
-            rows.append(_parse_row(path, n, cols, header))
-        except DatasetError as e:
-            errors.append((cols[0] if re.fullmatch(r"\d+", cols[0]) else f"line {n}", str(e)))
-    lines: dict[str, list[int]] = {}
-    for r in rows:
-        lines.setdefault(r.name, []).append(r.line)
-    twice = {name: ns for name, ns in lines.items() if len(ns) > 1}
-    for name, ns in twice.items():   # which row is right is unknown: the bag is dropped
-        errors.append((name, f"{path}: lines {', '.join(map(str, ns))}: bag {name} is annotated {len(ns)} times; expected one row per bag"))
-    return [r for r in rows if r.name not in twice], errors
-
-
-def parse_annotation(path) -> list[AnnotationRow]:
-    """Strict :func:`read_annotation`: the first bad row raises."""
-    rows, errors = read_annotation(path)
-    if errors:
-        raise DatasetError(errors[0][1])
-    return rows
 
 
 # ---- split -------------------------------------------------------------------------------------
@@ -165,16 +80,29 @@ def _bag_key(name: str):
     return (int(name), name) if name.isdigit() else (math.inf, name)
 
 
-def reference_split(rows: Sequence[AnnotationRow], cfg: SplitConfig = SplitConfig(),
+def _bag_number(value) -> str:
+    """A bag as the index keys it: its number without leading zeros (``7``, ``"007"`` -> ``"7"``); other text as is."""
+    text = str(value)
+    return str(int(text)) if text.isdigit() else text
+
+
+def _named(row: AnnotationRow) -> str:
+    return f"bag {row.bag}" if row.name == row.bag else f"bag {row.bag} (name {row.name})"
+
+
+def reference_split(rows: Sequence[AnnotationRow], cfg: Optional[SplitConfig] = None,
                     links: Optional[dict[str, str]] = None) -> dict[str, str]:
-    """bag -> 'train' | 'val' | 'test' for one action's annotation rows; deterministic.
+    """bag number -> 'train' | 'val' | 'test' for one action's annotation rows; deterministic.
+
+    Keyed by the bag number, so ``12`` and ``12_345`` split alike.
 
     Each label's bags, sorted by number, are permuted by a generator seeded with ``cfg.seed`` alone, so a
     group's split depends only on its own bags. The first round(30%) are test, the next round(15%) of
     the rest validation. ``links`` (bag -> linked bag) ties bags together: each linked group is split as
     its lowest-numbered member.
     """
-    names = {r.name for r in rows}
+    cfg = cfg or SplitConfig()
+    names = {r.bag for r in rows}
     parent = {n: n for n in names}
 
     def find(n):
@@ -190,7 +118,7 @@ def reference_split(rows: Sequence[AnnotationRow], cfg: SplitConfig = SplitConfi
                 parent[hi] = lo
     out = {}
     for label in (0, 1):
-        group = sorted((r.name for r in rows if r.label == label and find(r.name) == r.name), key=_bag_key)
+        group = sorted((r.bag for r in rows if r.label == label and find(r.bag) == r.bag), key=_bag_key)
         order = [group[i] for i in np.random.default_rng(cfg.seed).permutation(len(group))]
         n_test = int(math.floor(cfg.test_fraction * len(order) + 0.5))
         n_val = int(math.floor(cfg.val_fraction * (len(order) - n_test) + 0.5))
@@ -220,6 +148,7 @@ class EpisodeRecord:
     phases: Optional[dict[str, tuple[float, float]]] = None
     phase_source: str = "depth"        # "recorded": episodes.jsonl phases; "depth": occlusion filter
     meta: Optional[dict[str, Any]] = None
+    name: Optional[str] = None         # the annotation name as written ("12" or "12_345"); ``bag`` is its number
 
     @property
     def key(self) -> str:
@@ -251,7 +180,8 @@ def _list(folder: Path, ext: str) -> list[Path]:
 def _frames(bag_dir: Path) -> tuple[list[Path], list[Path]]:
     pngs, txts = _list(bag_dir, L.RGB_EXT), _list(bag_dir, L.STAMP_EXT)
     if not pngs and not txts:
-        raise DatasetError(f"empty bag folder {bag_dir}: expected <frame>{L.RGB_EXT} frames with <frame>{L.STAMP_EXT} timestamps")
+        raise DatasetError(f"empty bag folder {bag_dir}: expected <frame>{L.RGB_EXT} frames with <frame>{L.STAMP_EXT} "
+                           "timestamps")
     png_stems, txt_stems = {p.stem for p in pngs}, {t.stem for t in txts}
     for p in pngs:
         if p.stem not in txt_stems:
@@ -301,7 +231,8 @@ def _check_wav_header(path: Path, cfg: PreprocessConfig) -> None:
     try:
         info = sf.info(str(path))
     except Exception as e:   # libsndfile raises its own error types
-        raise DatasetError(f"unreadable audio file {path}: {e}; expected a {cfg.sample_rate} Hz mono 16-bit PCM WAV") from e
+        raise DatasetError(f"unreadable audio file {path}: {e}; "
+                           f"expected a {cfg.sample_rate} Hz mono 16-bit PCM WAV") from e
     problems = []
     if info.format != "WAV":
         problems.append(f"format {info.format}")
@@ -314,7 +245,8 @@ def _check_wav_header(path: Path, cfg: PreprocessConfig) -> None:
     if info.frames == 0:
         problems.append("no samples")
     if problems:
-        raise DatasetError(f"audio file {path} has {', '.join(problems)}; expected a {cfg.sample_rate} Hz mono 16-bit PCM WAV with samples")
+        raise DatasetError(f"audio file {path} has {', '.join(problems)}; expected a {cfg.sample_rate} Hz mono 16-bit "
+                           "PCM WAV with samples")
 
 
 def _phases(meta: dict, where: str) -> Optional[dict[str, tuple[float, float]]]:
@@ -334,7 +266,7 @@ def _phases(meta: dict, where: str) -> Optional[dict[str, tuple[float, float]]]:
 
 
 def _read_episodes_jsonl(path: Path) -> dict[tuple[str, str], tuple[int, dict]]:
-    """(task, bag) -> (line number, record) from episodes.jsonl."""
+    """(task, bag number) -> (line number, record) from episodes.jsonl."""
     out = {}
     for n, text in enumerate(_read_text(path, "episode list").splitlines(), 1):
         if not text.strip():
@@ -345,7 +277,7 @@ def _read_episodes_jsonl(path: Path) -> dict[tuple[str, str], tuple[int, dict]]:
             raise DatasetError(f"{path}: line {n}: not JSON ({e}); expected one JSON object per episode") from None
         if not isinstance(rec, dict) or "task" not in rec or "bag" not in rec:
             raise DatasetError(f"{path}: line {n}: expected a JSON object with 'task' and 'bag'")
-        out[(str(rec["task"]), str(rec["bag"]))] = (n, rec)
+        out[(str(rec["task"]), _bag_number(rec["bag"]))] = (n, rec)
     return out
 
 
@@ -389,7 +321,8 @@ def read_depth(path: Path, cfg: PreprocessConfig) -> np.ndarray:
     try:
         arr = tifffile.imread(str(path))
     except Exception as e:   # tifffile raises TiffFileError, ValueError, struct.error, ...
-        raise DatasetError(f"unreadable depth frame {path}: {e}; expected a single-channel {'/'.join(cfg.depth_dtypes)} TIFF") from e
+        raise DatasetError(f"unreadable depth frame {path}: {e}; expected a single-channel "
+                           f"{'/'.join(cfg.depth_dtypes)} TIFF") from e
     if arr.ndim == 3 and arr.shape[-1] == 1:
         arr = arr[..., 0]
     if arr.ndim != 2 or arr.size == 0:
@@ -409,9 +342,11 @@ def read_audio(path: Path, cfg: PreprocessConfig) -> np.ndarray:
     try:
         data, sr = sf.read(str(path), dtype="int16", always_2d=True)
     except Exception as e:
-        raise DatasetError(f"unreadable audio file {path}: {e}; expected a {cfg.sample_rate} Hz mono 16-bit PCM WAV") from e
+        raise DatasetError(f"unreadable audio file {path}: {e}; "
+                           f"expected a {cfg.sample_rate} Hz mono 16-bit PCM WAV") from e
     if len(data) == 0:
-        raise DatasetError(f"audio file {path} holds no samples; expected a {cfg.sample_rate} Hz mono 16-bit PCM WAV with samples")
+        raise DatasetError(f"audio file {path} holds no samples; expected a {cfg.sample_rate} Hz mono 16-bit PCM WAV "
+                           "with samples")
     return data[:, 0]
 
 
@@ -470,7 +405,8 @@ class FailureDataset(Dataset):
         self.modalities = _as_modalities(modalities, "modality")
         if not self.modalities:
             raise ValueError(f"modalities is empty; choose from {', '.join(MODALITIES)}")
-        self.require = tuple(dict.fromkeys(self.modalities + (_as_modalities(require, "required modality") if require is not None else ())))
+        required = _as_modalities(require, "required modality") if require is not None else ()
+        self.require = tuple(dict.fromkeys(self.modalities + required))
         if split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
         if on_error not in ("raise", "skip"):
@@ -497,11 +433,13 @@ class FailureDataset(Dataset):
         self.annotations = None if annotations is None else Path(annotations)
         self.skipped: list[tuple[str, str, str]] = []
         self._mean_depth: dict[str, np.ndarray] = {}
+        self._warned_padding = False
         self.episodes: list[EpisodeRecord] = []
         self._index()
         if self.skipped:
             lines = "\n".join(f"  {t}/{b}: {r}" for t, b, r in self.skipped)
-            warnings.warn(SkippedBagsWarning(f"FailureDataset({self.root}, split={split!r}) skipped {len(self.skipped)} bag(s):\n{lines}"), stacklevel=2)
+            warnings.warn(SkippedBagsWarning(f"FailureDataset({self.root}, split={split!r}) skipped "
+                                             f"{len(self.skipped)} bag(s):\n{lines}"), stacklevel=2)
 
     # -- indexing --
 
@@ -516,7 +454,8 @@ class FailureDataset(Dataset):
 
     def _index(self) -> None:
         if not self.root.is_dir():
-            raise DatasetError(f"dataset folder {self.root} does not exist; expected {L.RGB_DIR}/, {L.DEPTH_DIR}/ and {L.AUDIO_DIR}/ in it")
+            raise DatasetError(f"dataset folder {self.root} does not exist; expected {L.RGB_DIR}/, {L.DEPTH_DIR}/ and "
+                               f"{L.AUDIO_DIR}/ in it")
         self.generated = (self.root / L.DATASET_FILE).exists()
         self.info = _read_dataset_json(self.root / L.DATASET_FILE) if self.generated else None
         ep_file = self.root / L.EPISODES_FILE
@@ -540,7 +479,7 @@ class FailureDataset(Dataset):
 
     def annotation_file(self, task: str) -> Path:
         if self.annotations is not None:
-            return self.annotations / f"{task}_annotation.txt"
+            return released_annotation_path(self.annotations, task)
         return L.annotation_path(self.root, task)
 
     def _index_task(self, task: str) -> None:
@@ -551,59 +490,63 @@ class FailureDataset(Dataset):
         links = {}
         if self.split_config.group_key:
             for r in rows:
-                meta = self._meta.get((task, r.name))
+                meta = self._meta.get((task, r.bag))
                 if meta and meta[1].get(self.split_config.group_key) is not None:
-                    links[r.name] = str(meta[1][self.split_config.group_key])
+                    links[r.bag] = _bag_number(meta[1][self.split_config.group_key])
         splits = reference_split(rows, self.split_config, links)
         action_dir = self.root / L.RGB_DIR / task
-        named = {r.name for r in rows} | {n for n, _ in row_errors}
+        named = {r.bag for r in rows} | {n for n, _ in row_errors}
         for d in sorted(action_dir.iterdir(), key=lambda p: _bag_key(p.name)):
-            if d.is_dir() and not d.name.startswith(".") and d.name not in named:
-                hint = " (an unfinished fino-sim generate episode? re-run the command to finish it)" if self.generated else ""
-                self._fail(task, d.name, DatasetError(f"bag folder {d} has no row in {ann}; expected every bag to be annotated{hint}"), None)
-        for r in sorted(rows, key=lambda r: _bag_key(r.name)):
-            if self.split not in ("all", splits[r.name]):
+            if d.is_dir() and not d.name.startswith(".") and _bag_number(d.name) not in named:
+                hint = (" (an unfinished fino-sim generate episode? re-run the command to finish it)"
+                        if self.generated else "")
+                self._fail(task, d.name, DatasetError(f"bag folder {d} has no row in {ann}; expected every bag to be "
+                                                      f"annotated{hint}"), None)
+        for r in sorted(rows, key=lambda r: _bag_key(r.bag)):
+            if self.split not in ("all", splits[r.bag]):
                 continue
             try:
-                rec = self._index_bag(task, r, splits[r.name], ann)
+                rec = self._index_bag(task, r, splits[r.bag], ann)
                 if self.check == "content":
                     self._check_content(rec)
             except DatasetError as e:
-                self._fail(task, r.name, e, splits[r.name])
+                self._fail(task, r.bag, e, splits[r.bag])
                 continue
             self.episodes.append(rec)
 
     def _index_bag(self, task: str, row: AnnotationRow, split: str, ann: Path) -> EpisodeRecord:
-        bag_dir = L.rgb_dir(self.root, task, row.name)
+        bag_dir = L.rgb_dir(self.root, task, row.bag)
         if not bag_dir.is_dir():
-            raise DatasetError(f"{ann}: line {row.line}: bag {row.name} has no folder {bag_dir}")
+            raise DatasetError(f"{ann}: line {row.line}: {_named(row)} has no folder {bag_dir}")
         pngs, txts = _frames(bag_dir)
         ts = _timestamps(txts)
-        line, meta = self._meta.get((task, row.name), (None, None))
+        line, meta = self._meta.get((task, row.bag), (None, None))
         phases = None
         if meta is not None:
-            where = f"{self._episodes_file}: line {line} ({task}/{row.name})"
+            where = f"{self._episodes_file}: line {line} ({task}/{row.bag})"
             if "label" in meta and meta["label"] != row.label:
-                raise DatasetError(f"{where}: label {meta['label']!r} disagrees with {ann}: line {row.line}: label {row.label}")
+                raise DatasetError(f"{where}: label {meta['label']!r} disagrees with {ann}: line {row.line}: label "
+                                   f"{row.label}")
             phases = _phases(meta, where)
         cfg = self.preprocess
         recorded = (cfg.use_recorded_phases and phases is not None
                     and cfg.first_phase in phases and cfg.last_phase in phases)
         need_depth = "depth" in self.require or (not recorded and cfg.depth_threshold is not None)
-        depth = _depth_files(self.root, task, row.name, pngs) if need_depth else None
+        depth = _depth_files(self.root, task, row.bag, pngs) if need_depth else None
         audio = None
         if "audio" in self.require:
-            audio = L.audio_path(self.root, task, row.name)
+            audio = L.audio_path(self.root, task, row.bag)
             try:
                 _check_wav_header(audio, cfg)
             except MissingAudioError as e:
                 if meta is not None and "audio" in meta and meta["audio"] is None:
-                    e = MissingAudioError(f"{e} ({self._episodes_file}: line {line} records no audio for {task}/{row.name})")
+                    e = MissingAudioError(f"{e} ({self._episodes_file}: line {line} records no audio for "
+                                          f"{task}/{row.bag})")
                     e.known = True
                 raise e from None
-        return EpisodeRecord(task=task, bag=row.name, label=row.label, start=row.start, split=split, rgb=pngs,
+        return EpisodeRecord(task=task, bag=row.bag, label=row.label, start=row.start, split=split, rgb=pngs,
                              stamps=txts, timestamps=ts, depth=depth, audio=audio, phases=phases,
-                             phase_source="recorded" if recorded else "depth", meta=meta)
+                             phase_source="recorded" if recorded else "depth", meta=meta, name=row.name)
 
     def _check_content(self, rec: EpisodeRecord) -> None:
         """Decode every file of a bag (check="content")."""
@@ -625,7 +568,8 @@ class FailureDataset(Dataset):
     @staticmethod
     def _same_size(shape, expected, path: Path, what: str):
         if expected is not None and tuple(shape) != tuple(expected):
-            raise DatasetError(f"{what} {path} is {shape[1]}x{shape[0]}; expected {expected[1]}x{expected[0]} like the bag's other frames")
+            raise DatasetError(f"{what} {path} is {shape[1]}x{shape[0]}; expected {expected[1]}x{expected[0]} like "
+                               "the bag's other frames")
         return tuple(shape)
 
     # -- loading --
@@ -679,19 +623,26 @@ class FailureDataset(Dataset):
             for name in (cfg.first_phase, cfg.last_phase):
                 idx = P.frames_in(ts, rec.phases[name])
                 if len(idx) == 0:
-                    raise DatasetError(f"{self._episodes_file}: {rec.key}: phase {name!r} {list(rec.phases[name])} holds none of the "
-                                       f"{len(ts)} frame times ({ts[0]:.3f}..{ts[-1]:.3f} s in {rec.bag_dir}); expected frames in it")
+                    raise DatasetError(f"{self._episodes_file}: {rec.key}: phase {name!r} {list(rec.phases[name])} "
+                                       f"holds none of the {len(ts)} frame times ({ts[0]:.3f}..{ts[-1]:.3f} s in "
+                                       f"{rec.bag_dir}); expected frames in it")
                 parts.append(idx)
             first, last = parts
         else:
-            visible = np.arange(len(ts)) if cfg.depth_threshold is None else P.visible_frames(self._mean_depths(rec), cfg.depth_threshold)
+            visible = (np.arange(len(ts)) if cfg.depth_threshold is None
+                       else P.visible_frames(self._mean_depths(rec), cfg.depth_threshold))
             if len(visible) < 3:
-                raise DatasetError(f"{rec.depth[0].parent}: only {len(visible)} of {len(ts)} depth frames have a mean above "
-                                   f"{cfg.depth_threshold} (occluded); expected at least 3 to split into three parts")
+                raise DatasetError(f"{rec.depth[0].parent}: only {len(visible)} of {len(ts)} depth frames have a mean "
+                                   f"above {cfg.depth_threshold} (occluded); "
+                                   "expected at least 3 to split into three parts")
             first, _, last = P.three_parts(visible)
         return np.concatenate([P.draw(first, cfg.n_first, rng), P.draw(last, cfg.n_last, rng)])
 
-    def _images(self, rec: EpisodeRecord, frames: np.ndarray) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
+    def read_frames(self, rec: EpisodeRecord, frames: np.ndarray) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
+        """The chosen frames as read: (T x H x W x 3 uint8 RGB, T x H x W depth), None for a modality not loaded.
+
+        Every frame must have the size of the first (RGB and depth alike); a DatasetError names the one that does not.
+        """
         cfg, size = self.preprocess, None
         rgb = depth = None
         if "rgb" in self.modalities:
@@ -707,39 +658,34 @@ class FailureDataset(Dataset):
                 what = "depth frame" if size is None or len(ds) > 1 else "depth frame (vs its RGB frame)"
                 size = self._same_size(ds[-1].shape, size, rec.depth[j], what)
             depth = np.stack(ds)
-        h, w = size
-        box = P.crop_box_for(w, h, cfg)
-        if rgb is not None:
-            rgb = np.stack([self._fit(P.crop(x, box), nearest=False) for x in rgb])
-        if depth is not None:
-            depth = np.stack([self._fit(P.crop(x, box), nearest=True) for x in depth])
         return rgb, depth
 
-    def _fit(self, image: np.ndarray, nearest: bool) -> np.ndarray:
-        size = self.preprocess.image_size
-        return image if size is None else P.resize(image, size, nearest)
+    def _warn_padding(self, frames: Optional[np.ndarray], rec: EpisodeRecord) -> None:
+        """Warn once per dataset when the crop box reaches outside the frames (reference() on small frames)."""
+        if frames is None or self._warned_padding:
+            return
+        h, w = frames.shape[1:3]
+        share = P.crop_padding(w, h, P.crop_box_for(w, h, self.preprocess))
+        if share > 0:
+            self._warned_padding = True
+            warnings.warn(f"{rec.bag_dir}: the crop box {self.preprocess.crop_box} lies {100 * share:.1f} % outside "
+                          f"its {w}x{h} frames, which become black padding there, as in the original FINO-Net code, "
+                          "which crops every frame so (generate with --size 640 for data it reads as meant)",
+                          stacklevel=3)
 
     def load(self, rec: EpisodeRecord) -> dict[str, Any]:
-        """Load and preprocess one indexed bag (raises DatasetError whatever on_error says)."""
+        """Load and preprocess one indexed bag (raises DatasetError whatever on_error says).
+
+        Draws the frames (:meth:`_select`) and the augmentation, reads them, and turns them into tensors with
+        :func:`fino_sim.data.preprocess.network_inputs`.
+        """
         cfg = self.preprocess
         frames = self._select(rec, self._rng(rec, 0))
-        out: dict[str, Any] = {}
-        rgb, depth = self._images(rec, frames) if {"rgb", "depth"} & set(self.modalities) else (None, None)
-        if rgb is not None:
-            rgb = rgb.astype(np.float32) / np.float32(255.0)
-        if self.augment is not None:
-            aug = P.draw_augment(self.augment, self._rng(rec, 1))
-            if rgb is not None and aug.jitter is not None:
-                rgb = P.color_jitter(rgb, aug.jitter)
-            if aug.flip:
-                rgb = None if rgb is None else P.flip(rgb, self.augment.flip)
-                depth = None if depth is None else P.flip(depth, self.augment.flip)
-        if rgb is not None:
-            out["rgb"] = torch.from_numpy(np.ascontiguousarray((rgb * np.float32(cfg.rgb_max)).transpose(0, 3, 1, 2)))
-        if depth is not None:
-            out["depth"] = torch.from_numpy(P.scale_depth(depth, cfg.depth_max)[:, None])
-        if "audio" in self.modalities:
-            out["audio"] = torch.from_numpy(P.mfcc(read_audio(rec.audio, cfg), cfg))
+        rgb, depth = self.read_frames(rec, frames) if {"rgb", "depth"} & set(self.modalities) else (None, None)
+        self._warn_padding(rgb if rgb is not None else depth, rec)
+        audio = read_audio(rec.audio, cfg) if "audio" in self.modalities else None
+        aug = P.draw_augment(self.augment, self._rng(rec, 1)) if self.augment is not None else None
+        out: dict[str, Any] = P.network_inputs(rgb, depth, audio, cfg, aug)
         out["label"] = torch.tensor(rec.label, dtype=torch.long)
         out["frames"] = torch.from_numpy(frames.astype(np.int64))
         out["task"], out["bag"] = rec.task, rec.bag
@@ -755,5 +701,6 @@ class FailureDataset(Dataset):
         return out
 
     def __repr__(self) -> str:
-        return (f"FailureDataset({str(self.root)!r}, split={self.split!r}, tasks={self.tasks}, modalities={self.modalities}, "
-                f"episodes={len(self)}, skipped={len(self.skipped)}, generated={self.generated})")
+        return (f"FailureDataset({str(self.root)!r}, split={self.split!r}, tasks={self.tasks}, "
+                f"modalities={self.modalities}, episodes={len(self)}, skipped={len(self.skipped)}, "
+                f"generated={self.generated})")

@@ -1,18 +1,24 @@
 """``fino-sim show``: look at episodes on disk (an animated GIF, the audio plot, a contact sheet).
 
 Reads the FAILURE layout directly (frames, depth, wav, and the meta json when there is one),
-so it works on real FAILURE bags too (label from annotation.txt, no phases).
+so it works on real FAILURE bags too: the label then comes from the annotation files
+(:func:`fino_sim.data.annotations.find_annotation_files`: ``imgs_awb/<action>/annotation.txt`` or the
+released ``<action>_annotation.txt`` in the dataset folder), and there are no phases.
 """
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 
 from . import layout
+from .annotations import bag_of, find_annotation_files, lookup, parse_annotation
+
+if TYPE_CHECKING:
+    from PIL import Image
 
 _RED, _GREEN, _WHITE, _GREY = (230, 60, 50), (60, 200, 90), (240, 240, 240), (160, 160, 160)
 _BANNER = 34          # px of text above the frames
@@ -29,23 +35,19 @@ def _font(size: int = 12):
 
 
 def parse_bag(bag: str) -> tuple[str, int]:
-    """``"pour/12"`` -> ("pour", 12)."""
+    """``"pour/12"`` (or an annotation name, ``"pour/12_345"``) -> ("pour", 12)."""
     parts = str(bag).strip("/").split("/")
-    if len(parts) != 2 or parts[0] not in layout.ACTIONS or not parts[1].isdigit():
+    number = bag_of(parts[1]) if len(parts) == 2 else None
+    if len(parts) != 2 or parts[0] not in layout.ACTIONS or number is None:
         raise ValueError(f"bag must be '<action>/<number>' with action in {', '.join(layout.ACTIONS)}, got {bag!r}")
-    return parts[0], int(parts[1])
+    return parts[0], int(number)
 
 
 def _annotation_label(root: Path, action: str, bag: int) -> tuple[Optional[int], Optional[float]]:
-    path = layout.annotation_path(root, action)
-    if not path.is_file():
+    row = lookup(root, action, bag)
+    if row is None:
         return None, None
-    for line in path.read_text().splitlines()[1:]:
-        cells = [c.strip() for c in line.split(",")]
-        if cells and cells[0] == str(bag) and len(cells) >= 2:
-            start = float(cells[2]) if len(cells) > 2 and cells[2] else -1.0
-            return int(cells[1]), (start if start >= 0 else None)
-    return None, None
+    return row.label, (row.start if row.start is not None and row.start >= 0 else None)
 
 
 def load_bag(root, action: str, bag: int) -> dict:
@@ -126,6 +128,8 @@ def _label_text(label: Optional[int], meta: Optional[dict]) -> tuple[str, tuple]
 
 
 def _intent_text(meta: Optional[dict]) -> str:
+    if meta is None or meta.get("source") == "annotation":
+        return "label from the annotation file"
     twin = (meta or {}).get("twin")
     if twin and twin.get("clean") == meta.get("bag"):
         return f"no injection: clean twin of bag {twin['injected']}"
@@ -194,7 +198,8 @@ def _audio_png(ep: dict, path: Path) -> Optional[Path]:
         return None
     events = (ep["meta"] or {}).get("audio_events", [])
     label, _ = _label_text(ep["label"], ep["meta"])
-    plot_audio(ep["audio"], ep["sample_rate"], events, path, title=f"{ep['action']}/{ep['bag']}: {label}", onset=ep["onset"])
+    plot_audio(ep["audio"], ep["sample_rate"], events, path, title=f"{ep['action']}/{ep['bag']}: {label}",
+               onset=ep["onset"])
     return path
 
 
@@ -205,7 +210,7 @@ def _pick(metas: list[dict], n: int) -> list[dict]:
     for task in layout.ACTIONS:
         fails = [m for m in metas if m["task"] == task and m["label"] == 1]
         oks = [m for m in metas if m["task"] == task and m["label"] == 0]
-        mixed = [m for pair in zip(fails, oks) for m in pair] + fails[len(oks):] + oks[len(fails):]
+        mixed = [m for pair in zip(fails, oks, strict=False) for m in pair] + fails[len(oks):] + oks[len(fails):]
         if mixed:
             queues.append(mixed)
     picked = []
@@ -216,17 +221,32 @@ def _pick(metas: list[dict], n: int) -> list[dict]:
     return picked
 
 
+def _annotated_bags(root) -> list[dict]:
+    """Label records of the annotated bags that have frames, for data without meta files (the real FAILURE data)."""
+    out = []
+    for action, path in find_annotation_files(root).items():
+        for row in parse_annotation(path):
+            if any(layout.rgb_dir(root, action, row.bag).glob(f"*{layout.RGB_EXT}")):
+                out.append({"task": action, "bag": int(row.bag), "label": row.label, "failure_types": None,
+                            "source": "annotation"})
+    return sorted(out, key=lambda m: (m["task"], m["bag"]))
+
+
 def contact_sheet(root, n: int = 20, out_path="show/contact_sheet.png", thumb: int = 96) -> Path:
-    """A grid of ``n`` episodes: first / middle / last RGB frame, label and failure type under each."""
+    """A grid of ``n`` episodes: first / middle / last RGB frame, label and failure type under each.
+
+    The episodes come from the meta files, or (data without them) from the annotation files' bags with frames.
+    """
     from PIL import Image, ImageDraw
 
     from .writer import load_metas
 
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n!r}")
-    chosen = _pick(list(load_metas(root).values()), n)
+    chosen = _pick(list(load_metas(root).values()) or _annotated_bags(root), n)
     if not chosen:
-        raise ValueError(f"{root}: no complete episodes (no meta/<action>/<bag>.json files) to put on a contact sheet")
+        raise ValueError(f"{root}: no complete episodes (no meta/<action>/<bag>.json files, nor annotated bag folders) "
+                         "to put on a contact sheet")
     cols = max(1, min(4, math.ceil(math.sqrt(len(chosen) / 3))))
     rows = math.ceil(len(chosen) / cols)
     cell_w, cell_h, text_h, pad = 3 * thumb + 4, thumb + 30, 30, 8
@@ -237,12 +257,14 @@ def contact_sheet(root, n: int = 20, out_path="show/contact_sheet.png", thumb: i
         paths = sorted(layout.rgb_dir(root, meta["task"], meta["bag"]).glob(f"*{layout.RGB_EXT}"))
         for j, p in enumerate([paths[0], paths[len(paths) // 2], paths[-1]]):
             img = Image.open(p).convert("RGB")
-            k = thumb / max(img.size)    # fit the frame in a thumb x thumb box
-            img = img.resize((max(1, round(img.width * k)), max(1, round(img.height * k))), Image.NEAREST if k > 1 else Image.BILINEAR)
+            scale = thumb / max(img.size)    # fit the frame in a thumb x thumb box
+            size = (max(1, round(img.width * scale)), max(1, round(img.height * scale)))
+            img = img.resize(size, Image.NEAREST if scale > 1 else Image.BILINEAR)
             sheet.paste(img, (x0 + j * (thumb + 2), y0))
         text, colour = _label_text(meta["label"], meta)
         draw.text((x0, y0 + thumb + 2), f"{meta['task']}/{meta['bag']}", fill=_WHITE, font=font)
-        draw.text((x0 + draw.textlength(f"{meta['task']}/{meta['bag']}   ", font=font), y0 + thumb + 2), text, fill=colour, font=font)
+        x_label = x0 + draw.textlength(f"{meta['task']}/{meta['bag']}   ", font=font)
+        draw.text((x_label, y0 + thumb + 2), text, fill=colour, font=font)
         draw.text((x0, y0 + thumb + 2 + text_h // 2), _intent_text(meta), fill=_GREY, font=font)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,10 @@
 """``fino-sim stats``: what a dataset holds (labels x failure types, lengths, onsets, near misses).
 
 A generated dataset is described from its meta files; a dataset without them (the real FAILURE
-data) from its annotation.txt files (labels and onsets only).
+data) from its annotation files (labels and onsets only): ``imgs_awb/<action>/annotation.txt``, or the
+released ``<action>_annotation.txt`` files in the folder itself (see
+:func:`fino_sim.data.annotations.find_annotation_files`). Names ``<bag>`` and ``<bag>_<suffix>`` both count
+as their bag.
 """
 from __future__ import annotations
 
@@ -12,13 +15,16 @@ from typing import Optional
 import numpy as np
 
 from . import layout
+from .annotations import find_annotation_files, parse_annotation
 from .writer import LABEL_NAMES, is_clean_twin, load_metas
 
 _HIST_BINS = 8
 
 
 def _type_key(meta: dict) -> str:
-    """One key per episode: its failure types joined with '+', '-' when none."""
+    """One key per episode: its failure types joined with '+', '-' when none, 'unknown' for an unrecorded failure."""
+    if meta.get("failure_types") is None and meta.get("label") == 1:
+        return "unknown"
     return "+".join(sorted(meta.get("failure_types") or [])) or "-"
 
 
@@ -56,21 +62,13 @@ def _task_stats(metas: list[dict]) -> dict:
 
 
 def _annotation_metas(root: Path) -> list[dict]:
-    """Minimal records from annotation.txt files (``name,label[,start]``) for data without meta files."""
+    """Minimal records from the annotation files (``name,label[,start]``) for data without meta files."""
     out = []
-    for action in layout.ACTIONS:
-        path = layout.annotation_path(root, action)
-        if not path.is_file():
-            continue
-        for n, line in enumerate(path.read_text().splitlines()[1:], start=2):
-            cells = [c.strip() for c in line.split(",")]
-            if not line.strip():
-                continue
-            if len(cells) < 2 or not cells[0].isdigit() or cells[1] not in ("0", "1"):
-                raise ValueError(f"{path}:{n}: expected 'name,label[,start]' with a bag number and label 0/1, got {line!r}")
-            start = float(cells[2]) if len(cells) > 2 and cells[2] else -1.0
-            out.append({"task": action, "bag": int(cells[0]), "label": int(cells[1]), "onset": start if start >= 0 else None,
-                        "failure_types": [], "near_miss": False})
+    for action, path in find_annotation_files(root).items():
+        for row in parse_annotation(path):
+            onset = row.start if row.start is not None and row.start >= 0 else None
+            out.append({"task": action, "bag": int(row.bag), "name": row.name, "label": row.label, "onset": onset,
+                        "failure_types": None, "intent": "unknown", "near_miss": False})
     return out
 
 
@@ -82,8 +80,10 @@ def dataset_stats(root) -> dict:
     if not metas:
         metas, source = _annotation_metas(root), "annotation"
     if not metas:
-        raise ValueError(f"{root}: no episodes found (neither meta/<action>/<bag>.json nor imgs_awb/<action>/annotation.txt)")
-    tasks = {t: _task_stats([m for m in metas if m["task"] == t]) for t in layout.ACTIONS if any(m["task"] == t for m in metas)}
+        raise ValueError(f"{root}: no episodes found (neither meta/<action>/<bag>.json nor "
+                         "imgs_awb/<action>/annotation.txt nor <action>_annotation.txt)")
+    present = [t for t in layout.ACTIONS if any(m["task"] == t for m in metas)]
+    tasks = {t: _task_stats([m for m in metas if m["task"] == t]) for t in present}
     total = _task_stats(metas)
     total["near_miss_share"] = total["near_miss"] / total["injected"] if total["injected"] else None
     return {"root": str(root), "source": source, "tasks": tasks, "total": total}
@@ -103,15 +103,18 @@ def format_stats(stats: dict) -> str:
     t = stats["total"]
     share = "-" if t["near_miss_share"] is None else f"{100 * t['near_miss_share']:.0f}%"
     lines = [f"{stats['root']}: {t['n']} episodes, {t['success']} success / {t['failure']} failure; "
-             f"near misses {t['near_miss']}/{t['injected']} injected ({share}); twins {t['twins']}; invalid retries {t['retries']}"
-             + ("" if stats["source"] == "meta" else "  [from annotation.txt: no meta files]"),
+             f"near misses {t['near_miss']}/{t['injected']} injected ({share}); twins {t['twins']}; invalid retries "
+             f"{t['retries']}"
+             + ("" if stats["source"] == "meta" else "  [from the annotation files: no meta files]"),
              "",
-             f"{'task':<8}{'n':>5}{'succ':>6}{'fail':>6}{'near':>6}  {'mean len':>14}  {'onset s min/med/max':>20}  failure types"]
+             f"{'task':<8}{'n':>5}{'succ':>6}{'fail':>6}{'near':>6}  {'mean len':>14}  {'onset s min/med/max':>20}  "
+             "failure types"]
     for name, row in list(stats["tasks"].items()) + [("all", t)]:
         o = row["onset"]
         onset = "-" if o is None else f"{o['min']:.2f}/{o['median']:.2f}/{o['max']:.2f}"
         length = f"{_fmt(row['mean_duration_s'], '.1f')} s {_fmt(row['mean_frames'], '.0f')} fr"
-        lines.append(f"{name:<8}{row['n']:>5}{row['success']:>6}{row['failure']:>6}{row['near_miss']:>6}  {length:>14}  {onset:>20}  {_types_text(row)}")
+        lines.append(f"{name:<8}{row['n']:>5}{row['success']:>6}{row['failure']:>6}{row['near_miss']:>6}  "
+                     f"{length:>14}  {onset:>20}  {_types_text(row)}")
     lines += ["", "intent -> outcome (success/failure):"]
     for name, row in stats["tasks"].items():
         cells = ", ".join(f"{k} {v.get('success', 0)}/{v.get('failure', 0)}" for k, v in row["intent_outcome"].items())

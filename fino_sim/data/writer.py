@@ -20,9 +20,10 @@ from typing import Any, Iterable, Mapping, Optional
 
 import numpy as np
 
-from ..config import TASKS
+from ..config import CROP_BOX, TASKS, SensorConfig
 from ..episode import Episode
 from . import layout
+from .annotations import annotation_name
 
 #: zlib level 1 with the horizontal predictor: ~2.5 ms and ~4x smaller than raw for a 224x224
 #: depth frame (measured, tifffile 2026.3); Pillow/libtiff read it.
@@ -65,7 +66,8 @@ def atomic_write_text(path: Path, text: str) -> None:
 # ----------------------------------------------------------------------------- checks
 def _check_episode(ep: Episode) -> None:
     if ep.invalid:
-        raise ValueError(f"episode {ep.task} seed {ep.seed} is invalid ({ep.invalid_reason}); invalid episodes are never written")
+        raise ValueError(f"episode {ep.task} seed {ep.seed} is invalid ({ep.invalid_reason}); invalid episodes are "
+                         "never written")
     if ep.task not in TASKS:
         raise ValueError(f"episode task {ep.task!r} is not a known action; expected one of {', '.join(TASKS)}")
     if ep.label not in (0, 1):
@@ -74,7 +76,8 @@ def _check_episode(ep: Episode) -> None:
     if rgb.ndim != 4 or rgb.shape[-1] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"episode.rgb must be T x H x W x 3 uint8, got shape {rgb.shape} dtype {rgb.dtype}")
     if depth.shape != rgb.shape[:3] or depth.dtype != np.uint16:
-        raise ValueError(f"episode.depth must be {rgb.shape[:3]} uint16 (T x H x W like rgb), got shape {depth.shape} dtype {depth.dtype}")
+        raise ValueError(f"episode.depth must be {rgb.shape[:3]} uint16 (T x H x W like rgb), got shape {depth.shape} "
+                         f"dtype {depth.dtype}")
     if ts.shape != (len(rgb),) or not np.all(np.isfinite(ts)):
         raise ValueError(f"episode.timestamps must be {len(rgb)} finite seconds (one per frame), got shape {ts.shape}")
     if len(rgb) == 0:
@@ -82,13 +85,15 @@ def _check_episode(ep: Episode) -> None:
     if ep.arm_rgb is not None:
         arm = np.asarray(ep.arm_rgb)
         if arm.ndim != 4 or arm.shape[0] != len(rgb) or arm.shape[-1] != 3 or arm.dtype != np.uint8:
-            raise ValueError(f"episode.arm_rgb must be {len(rgb)} x H x W x 3 uint8, got shape {arm.shape} dtype {arm.dtype}")
+            raise ValueError(f"episode.arm_rgb must be {len(rgb)} x H x W x 3 uint8, got shape {arm.shape} dtype "
+                             f"{arm.dtype}")
     if ep.audio is not None:
         audio = np.asarray(ep.audio)
         if audio.ndim != 1 or not np.all(np.isfinite(audio)):
             raise ValueError(f"episode.audio must be a finite mono signal (N,), got shape {audio.shape}")
         if int(ep.sample_rate) != layout.SAMPLE_RATE:
-            raise ValueError(f"episode.sample_rate must be {layout.SAMPLE_RATE} Hz (the layout's WAV rate), got {ep.sample_rate}")
+            raise ValueError(f"episode.sample_rate must be {layout.SAMPLE_RATE} Hz (the layout's WAV rate), got "
+                             f"{ep.sample_rate}")
 
 
 def _check_bag(bag) -> int:
@@ -108,7 +113,8 @@ def _write_frames(folder: Path, frames: np.ndarray, timestamps: Optional[np.ndar
     folder.mkdir(parents=True)
     for i, frame in enumerate(frames):
         name = layout.frame_name(i)
-        Image.fromarray(np.ascontiguousarray(frame)).save(folder / f"{name}{layout.RGB_EXT}", format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+        Image.fromarray(np.ascontiguousarray(frame)).save(folder / f"{name}{layout.RGB_EXT}", format="PNG",
+                                                          compress_level=PNG_COMPRESS_LEVEL)
         if timestamps is not None:
             (folder / f"{name}{layout.STAMP_EXT}").write_text(f"{float(timestamps[i]):.6f}\n")
 
@@ -118,20 +124,23 @@ def _write_depth(folder: Path, depth: np.ndarray) -> None:
 
     folder.mkdir(parents=True)
     for i, d in enumerate(depth):
-        tifffile.imwrite(folder / f"{layout.frame_name(i)}{layout.DEPTH_EXT}", np.ascontiguousarray(d), **DEPTH_TIFF_ARGS)
+        tifffile.imwrite(folder / f"{layout.frame_name(i)}{layout.DEPTH_EXT}", np.ascontiguousarray(d),
+                         **DEPTH_TIFF_ARGS)
 
 
 def _write_audio(path: Path, audio: np.ndarray) -> None:
     import soundfile
 
-    soundfile.write(path, np.clip(np.asarray(audio, dtype=np.float32), -1.0, 1.0), layout.SAMPLE_RATE, subtype="PCM_16", format="WAV")
+    samples = np.clip(np.asarray(audio, dtype=np.float32), -1.0, 1.0)
+    soundfile.write(path, samples, layout.SAMPLE_RATE, subtype="PCM_16", format="WAV")
 
 
 def _rel(path: Path, root: Path) -> str:
     return Path(path).relative_to(root).as_posix()
 
 
-def build_meta(root, episode: Episode, bag: int, *, twin_of: Optional[int] = None, extra: Optional[Mapping] = None) -> dict:
+def build_meta(root, episode: Episode, bag: int, *, twin_of: Optional[int] = None,
+               extra: Optional[Mapping] = None) -> dict:
     """The meta record of ``episode`` as bag ``bag``: ``Episode.summary()`` plus bag, files, audio events, twin link."""
     root, action = Path(root), episode.task
     meta = episode.summary()
@@ -278,9 +287,11 @@ def load_metas(root, actions: Iterable[str] = layout.ACTIONS) -> dict[tuple[str,
             try:
                 meta = json.loads(path.read_text(encoding="utf-8"))
             except (OSError, ValueError) as e:
-                raise ValueError(f"{path}: unreadable episode meta file ({e}); delete it to regenerate the episode") from e
+                raise ValueError(f"{path}: unreadable episode meta file ({e}); "
+                                 "delete it to regenerate the episode") from e
             if meta.get("bag") != int(bag) or meta.get("task") != action:
-                raise ValueError(f"{path}: records task {meta.get('task')!r} bag {meta.get('bag')!r}, expected {action!r} bag {bag}")
+                raise ValueError(f"{path}: records task {meta.get('task')!r} bag {meta.get('bag')!r}, expected "
+                                 f"{action!r} bag {bag}")
             metas[(action, int(bag))] = meta
     return metas
 
@@ -322,13 +333,30 @@ def _partner(meta: Mapping[str, Any]) -> Optional[int]:
 
 
 def annotation_text(metas: Iterable[Mapping]) -> str:
-    """``name,label,start`` rows sorted by bag; start = onset seconds, -1 on success rows (and unknown onsets)."""
+    """``name,label,start`` rows sorted by bag; start = onset seconds, -1 on success rows (and unknown onsets).
+
+    ``name`` is ``<bag>_<seed>`` (the episode's simulator seed): the reference FINO-Net code parses names
+    with ``.str.split("_")`` and takes ``int()`` of the first part, so a plain number breaks it.
+    """
     lines = ["name,label,start"]
     for m in sorted(metas, key=lambda m: m["bag"]):
         onset = m.get("onset")
         start = "-1" if m["label"] == 0 or onset is None or not math.isfinite(onset) else f"{float(onset):.6f}"
-        lines.append(f"{m['bag']},{m['label']},{start}")
+        lines.append(f"{annotation_name(m['bag'], m['seed'])},{m['label']},{start}")
     return "\n".join(lines) + "\n"
+
+
+def reference_crop(size) -> dict:
+    """dataset.json's ``reference_crop``: does the original FINO-Net code's fixed crop fit this dataset's frames?
+
+    That code crops the box :data:`~fino_sim.config.CROP_BOX` from every frame whatever its size, so it reads
+    only 640x480 frames (``--size 640``) as meant; of a smaller frame it gets mostly black padding.
+    """
+    from .preprocess import crop_padding
+
+    height, width = SensorConfig(size=size).resolution
+    padding = crop_padding(width, height, CROP_BOX)
+    return {"box": list(CROP_BOX), "frame": [width, height], "applies": padding == 0.0, "padding": round(padding, 4)}
 
 
 def is_clean_twin(meta: Mapping) -> bool:
@@ -355,8 +383,8 @@ def write_indexes(root, metas: Mapping[tuple[str, int], Mapping], header: Mappin
     """Rewrite annotation.txt per action, episodes.jsonl and dataset.json from ``metas`` (each atomically).
 
     ``header`` goes into dataset.json as is (config, runs, planned ...); schema and generator
-    versions and the counts are added here. ``changed`` limits the annotation files rewritten
-    to those actions (default: all).
+    versions, the counts and (with ``config.size``) :func:`reference_crop` are added here.
+    ``changed`` limits the annotation files rewritten to those actions (default: all).
     """
     from .. import __version__
 
@@ -366,6 +394,9 @@ def write_indexes(root, metas: Mapping[tuple[str, int], Mapping], header: Mappin
         by_action.setdefault(action, []).append(m)
     info = {"schema_version": layout.SCHEMA_VERSION, "generator_version": __version__, **header,
             "episodes": len(metas), "counts": counts(metas.values(), by_action)}
+    size = (header.get("config") or {}).get("size")
+    if size is not None:
+        info["reference_crop"] = reference_crop(size)
     # dataset.json first: a folder with episodes but no dataset.json is never one this writer made
     atomic_write_text(root / layout.DATASET_FILE, dumps(info, indent=1) + "\n")
     for action, ms in by_action.items():
@@ -395,6 +426,7 @@ def rebuild_indexes(root, actions: Optional[Iterable[str]] = None) -> dict:
         tasks = (info.get("config") or {}).get("tasks")
         actions = tasks or [a for a in layout.ACTIONS if (root / layout.META_DIR / a).is_dir()]
     metas = load_metas(root, actions)
-    header = {k: v for k, v in info.items() if k not in ("schema_version", "generator_version", "episodes", "counts")}
+    derived = ("schema_version", "generator_version", "episodes", "counts", "reference_crop")
+    header = {k: v for k, v in info.items() if k not in derived}
     write_indexes(root, metas, header, actions)
     return metas
