@@ -70,8 +70,7 @@ class FinoNetDetector:
         self.model, self.ckpt = load_checkpoint(self.path, map_location=self.device)
         self.model.to(self.device).eval()
         self.modalities = tuple(self.ckpt["modalities"])
-        pre = self.ckpt["preprocess"]
-        self.preprocess = pre if isinstance(pre, P.PreprocessConfig) else P.PreprocessConfig(**pre)
+        self.preprocess = _preprocess(self.ckpt["preprocess"], self.path)
         self.seed = int(seed)
         self.name = f"FINO-Net ({self.path.name}, {'+'.join(self.modalities)})"
         self._torch = torch
@@ -107,6 +106,20 @@ class FinoNetDetector:
         rng = np.random.default_rng(self.seed) if rng is None else rng
         obs = obs.until(t)  # a no-op on what the bench passes; a full observation is cut at t
         return self.score(self.inputs(obs, select_frames(obs.depth, self.preprocess, rng)))
+
+
+def _preprocess(stored, path: Path):
+    """The checkpoint's PreprocessConfig (stored as its dict), through the detector package's reader when it has one."""
+    if isinstance(stored, P.PreprocessConfig):
+        return stored
+    try:
+        from ..detector.checkpoint import preprocess_from_dict
+    except ImportError:
+        try:
+            return P.PreprocessConfig(**stored)
+        except TypeError as e:
+            raise ValueError(f"checkpoint {path}: preprocess {stored!r:.200} is not a PreprocessConfig ({e})") from None
+    return preprocess_from_dict(stored, where=f"checkpoint {path}")
 
 
 def _device(device: str):

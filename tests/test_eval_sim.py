@@ -1,0 +1,67 @@
+"""The reference detectors' expected behaviour (fino_sim.eval.reference.EXPECTED) on generated episodes.
+
+Two tiny Panda datasets, generated headless at 32x32 and 5 fps (the audio is what matters here): place
+drops and push mislocalizations with their clean twins, all at severity 1.0.
+"""
+from __future__ import annotations
+
+import operator
+
+import pytest
+
+from fino_sim.eval import EvalConfig, evaluate
+from fino_sim.eval.reference import EXPECTED
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+N = 6
+_OPS = {">=": operator.ge, "<=": operator.le}
+
+
+def _generate(root, task, mode, twins):
+    from fino_sim.data.generate import GenerateConfig, generate
+
+    generate(GenerateConfig(tasks=task, n=N, failure_rate=1.0, modes=mode, severity="1.0", seed=0, workers=1,
+                            robot="Panda", size=32, fps=5, twins=twins, out=str(root)), progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    base = tmp_path_factory.mktemp("evalsim")
+    return {"place": _generate(base / "place", "place", "drop", twins=False),
+            "push": _generate(base / "push", "push", "mislocalize", twins=True)}
+
+
+def _measure(report: dict, mode, metric: str) -> float:
+    eps = report["episodes"]
+    if metric == "recall":
+        group = [e for e in eps if e["label"] == 1 and e["injection"] and e["injection"]["mode"] == mode]
+    else:
+        group = [e for e in eps if e["label"] == 0]
+    assert group, (mode, metric)
+    return sum(e["score"] >= 0.5 for e in group) / len(group)
+
+
+@pytest.fixture(scope="module")
+def reports(datasets):
+    cfg = EvalConfig(online_steps=0, faults="none", references=False)
+    return {(name, task): evaluate(name, root, cfg) for name in ("always-failure", "audio-energy")
+            for task, root in datasets.items()}
+
+
+@pytest.mark.parametrize("expected", EXPECTED, ids=lambda e: f"{e[0]}-{e[1]}-{e[2]}-{e[3]}")
+def test_reference_detector_meets_its_expectation(reports, expected):
+    name, task, mode, metric, bound, value = expected
+    got = _measure(reports[(name, task)], mode, metric)
+    assert _OPS[bound](got, value), f"{name} on {task}/{mode}: {metric} {got:.2f}, expected {bound} {value}"
+
+
+def test_audio_energy_cannot_tell_a_push_mislocalization_from_its_clean_twin(reports):
+    """The push's own scrape is the loud part of a push, in the failure and in its twin alike."""
+    report = reports[("audio-energy", "push")]
+    recall = _measure(report, "mislocalize", "recall")
+    false_alarms = _measure(report, None, "false_alarm_rate")
+    assert abs(recall - false_alarms) <= 0.34, (recall, false_alarms)
+    drops = reports[("audio-energy", "place")]
+    assert _measure(drops, "drop", "recall") >= recall + 0.3
