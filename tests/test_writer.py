@@ -473,3 +473,12 @@ def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, m
         show_episode(fx.root, "place/3_2" if names == "suffixed" else "place/3", tmp_path / names / "show")
         assert calls[-1] == ("place/3: FAILURE", pytest.approx(1.2))
         contact_sheet(fx.root, n=3, out_path=tmp_path / names / "sheet.png")
+
+
+def test_the_summary_line_warns_when_the_reference_crop_does_not_fit(tmp_path):
+    summary = generate(_cfg(tmp_path, n=1, tasks="pour"), episode_fn=fake_episode, progress=False)
+    line = summary_line(summary)
+    assert summary["reference_crop"]["applies"] is False
+    assert re.search(r"MB/episode; warning: 32x32 frames, the original FINO-Net code needs --size 640 -> ", line)
+    assert line.endswith(f"-> {tmp_path / 'data'}")
+    assert "warning" not in summary_line({**summary, "reference_crop": writer.reference_crop(640)})

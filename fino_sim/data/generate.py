@@ -379,13 +379,22 @@ def _summary(root, config, metas, bags, run, kept, wall) -> dict:
         "per_task": writer.counts(metas.values(), config.tasks), "wall_s": round(wall, 3),
         "episodes_per_min": round(60.0 * run["generated"] / wall, 2) if wall > 0 else math.nan,
         "disk_bytes": disk, "bytes_per_episode": disk // max(len(metas), 1), "workers": config.workers,
+        "reference_crop": writer.reference_crop(config.size),
     }
 
 
 def summary_line(summary: dict) -> str:
-    """One line for the CLI: what was made, how fast, and where it is."""
+    """One line for the CLI: what was made, how fast, and where it is.
+
+    Frames that the original FINO-Net code's fixed 640x480 crop does not fit (any ``--size`` but 640) get a
+    warning in the line: that code would read them without an error and train on black padding.
+    """
     mb = summary["bytes_per_episode"] / 1e6
-    return (f"{summary['complete']}/{summary['planned']} episodes complete ({summary['generated']} new, {summary['kept']} kept, "
-            f"{summary['retries']} invalid retried): {summary['success']} success / {summary['failure']} failure, "
-            f"{summary['near_miss']} near misses; {summary['wall_s']:.1f} s ({summary['episodes_per_min']:.1f} ep/min), "
-            f"{mb:.2f} MB/episode -> {summary['out']}")
+    crop = summary.get("reference_crop") or {"applies": True}
+    width, height = crop.get("frame", (0, 0))
+    warning = ("" if crop["applies"]
+               else f"; warning: {width}x{height} frames, the original FINO-Net code needs --size 640")
+    return (f"{summary['complete']}/{summary['planned']} episodes complete ({summary['generated']} new, "
+            f"{summary['kept']} kept, {summary['retries']} invalid retried): {summary['success']} success / "
+            f"{summary['failure']} failure, {summary['near_miss']} near misses; {summary['wall_s']:.1f} s "
+            f"({summary['episodes_per_min']:.1f} ep/min), {mb:.2f} MB/episode{warning} -> {summary['out']}")
