@@ -9,6 +9,7 @@ prints the same and exits with status 1. ``FINO_SIM_TRACEBACK=1`` re-raises inst
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import textwrap
@@ -43,6 +44,7 @@ def cmd_validate(args) -> int:
       fino-sim validate --task all --seeds 50 --robot Baxter
       fino-sim validate --task place,pour --seeds 5 --robot Panda --severities 1.0 --workers 2
       fino-sim validate --task pour --seeds 50 --severities 1.0 --log pour50.jsonl   # re-run to resume
+      fino-sim validate --task all --seeds 50 --backend ray --address auto   # on the Ray cluster of this node
     """
     import time
 
@@ -51,10 +53,14 @@ def cmd_validate(args) -> int:
     workers = default_workers() if args.workers is None else args.workers
     if args.log is not None:
         _check_file_path(args.log, "--log")
-    t0 = time.perf_counter()
-    rows = validate(args.task, args.seeds, robot=args.robot, severities=args.severities,
-                    workers=workers, progress=not args.no_progress, log=args.log)
-    wall = time.perf_counter() - t0
+    backend = _ray_backend(args, initializer=quiet_robosuite_logs)
+    with backend or contextlib.nullcontext():
+        workers = workers if backend is None else backend.slots()
+        t0 = time.perf_counter()
+        rows = validate(args.task, args.seeds, robot=args.robot, severities=args.severities,
+                        workers=workers, progress=not args.no_progress, log=args.log,
+                        **({} if backend is None else {"backend": backend}))
+        wall = time.perf_counter() - t0
     print(format_table(rows))
     episodes = sum(r["n"] for r in rows)
     print(f"\n{episodes} episodes, robot {args.robot}, {workers} worker(s), {wall:.1f} s wall; "
@@ -79,6 +85,7 @@ def cmd_generate(args) -> int:
     example:
       fino-sim generate --task all --n 2 --robot Panda --out data/sim
       fino-sim generate --task pour --n 500 --out data/sim --failure-rate 0.6 --modes spill,drop --severity 0.3:1.0 --workers 2
+      fino-sim generate --task all --n 10000 --out /shared/sim --backend ray --address 10.0.0.5:6379   # a Ray cluster
     """
     from .data import generate as gen
 
@@ -87,8 +94,13 @@ def cmd_generate(args) -> int:
         severity=args.severity, seed=args.seed, workers=args.workers, robot=args.robot, size=args.size,
         fps=args.fps, arm_camera=args.arm_camera, twins=args.twins)
     _check_folder_path(args.out, "--out")
+    backend = _ray_backend(args)
     try:
-        summary = gen.generate(config, progress=not args.no_progress)
+        with backend or contextlib.nullcontext():
+            if backend is not None:
+                config.workers = backend.slots()    # what dataset.json records as this run's workers
+            summary = gen.generate(config, progress=not args.no_progress,
+                                   **({} if backend is None else {"backend": backend}))
     except KeyboardInterrupt:
         print(f"\n{PROG}: interrupted; re-run the same command to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -203,6 +215,27 @@ def _check_folder_path(path: str, option: str) -> None:
             return
 
 
+def _ray_backend(args, initializer=None):
+    """The Ray backend of ``--backend ray`` (connected on entering it), or None for ``--backend local``."""
+    if args.backend == "local":
+        if args.address is not None:
+            raise ValueError(f"--address {args.address} is the Ray cluster of --backend ray; "
+                             "add --backend ray (or leave --address out)")
+        return None
+    from .jobs_ray import RayBackend
+
+    return RayBackend(address=args.address, workers=args.workers, initializer=initializer)
+
+
+def _add_backend_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where the episodes run: worker processes here, or Ray tasks (pip install 'fino-sim[ray]'); "
+                        "with ray, --workers caps the tasks running at once (default: every CPU of the cluster)")
+    p.add_argument("--address", default=None,
+                   help="with --backend ray: 'auto' (the cluster `ray start` runs on this machine), HOST:PORT of "
+                        "the head node, or none: a Ray instance on this machine for this run")
+
+
 def _dataset_dir(path: str) -> Path:
     root = Path(path)
     if not root.is_dir():
@@ -249,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default=None, help="JSON-lines file of per-episode outcomes, appended as they finish; "
                                                "episodes already in it are not run again (resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_backend_options(p)
 
     d = _generate_defaults()
     p = _add_verb(sub, "generate", cmd_generate, "simulate episodes and write a dataset in the FAILURE layout")
@@ -266,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arm-camera", action="store_true", help="also record the arm (wrist) camera into arm_imgs/")
     p.add_argument("--twins", action="store_true", help="also write each injected episode's same-seed twin without injection")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_backend_options(p)
 
     p = _add_verb(sub, "show", cmd_show, "write a GIF + audio plot of one bag, or a contact sheet")
     p.add_argument("data", help="dataset folder (generated or real FAILURE data)")
