@@ -65,3 +65,26 @@ def test_audio_energy_cannot_tell_a_push_mislocalization_from_its_clean_twin(rep
     assert abs(recall - false_alarms) <= 0.34, (recall, false_alarms)
     drops = reports[("audio-energy", "place")]
     assert _measure(drops, "drop", "recall") >= recall + 0.3
+
+
+def test_cli_generate_then_cached(tmp_path, capsys):
+    """--generate through the real simulator; the second run generates nothing and reports the same numbers."""
+    import json
+
+    from fino_sim.cli import main
+    from fino_sim.eval.bench import TIMING_KEYS
+
+    spec = "task=place,n=2,modes=drop,severity=1,failure_rate=1,robot=Panda,size=32,fps=5,workers=1"
+    reports = []
+    for run in ("a", "b"):
+        rc = main(["eval", "--detector", "audio-energy", "--generate", spec, "--cache", str(tmp_path / "cache"),
+                   "--out", str(tmp_path / run), "--online-steps", "2", "--samplings", "1", "--no-progress"])
+        out = capsys.readouterr().out
+        assert rc == 0, out
+        assert ("2 generated now" if run == "a" else "0 generated now") in out
+        reports.append(json.loads((tmp_path / run / "report.json").read_text()))
+
+    def strip(r):
+        return {k: v for k, v in r.items() if k not in TIMING_KEYS and k != "episodes"}
+
+    assert strip(reports[0]) == strip(reports[1]) and reports[0]["counts"]["scored"] == 2

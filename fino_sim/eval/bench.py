@@ -397,14 +397,15 @@ def _twins(eps: list[dict]) -> dict:
     }
 
 
-def _data_identity(index, root: Path) -> dict:
+def _data_identity(index, root: Path, annotations=None) -> dict:
     """Where the data is and a digest of its labels and episode list (not the frames: they are large)."""
     from ..data import layout as L
+    from ..data.annotations import released_annotation_path
 
     h = hashlib.sha256()
     tasks = sorted({r.task for r in index.records})
     for task in tasks:
-        p = L.annotation_path(root, task)
+        p = L.annotation_path(root, task) if annotations is None else released_annotation_path(annotations, task)
         h.update(task.encode() + b"\0" + (p.read_bytes() if p.is_file() else b""))
     ep = root / L.EPISODES_FILE
     if ep.is_file():
@@ -534,7 +535,7 @@ def evaluate(
         "fino_sim_version": __version__,
         "detector": identity,
         "data": {
-            **_data_identity(index, root),
+            **_data_identity(index, root, annotations),
             "episodes_indexed": len(index.records),
             "skipped": [{"episode": f"{t}/{b}", "reason": why} for t, b, why in index.skipped],
         },
