@@ -91,6 +91,11 @@ def test_checkpoint_through_the_bench(gen_root, checkpoint, tmp_path):
     rng = np.random.default_rng(3)
     a = det.predict_partial(obs.until(1.0), 1.0, rng)
     assert a == det.predict_partial(obs.until(1.0), 1.0, np.random.default_rng(3))
+    for t in (1.0, 1.5, 1.0):               # the adapter keeps the last MFCCs: never those of another waveform
+        seen = obs.until(t)
+        frames = select_frames(seen.depth, det.preprocess, np.random.default_rng(0))
+        got, ref = det.inputs(seen, frames), observation_inputs(seen, frames, det.modalities, det.preprocess)
+        assert set(got) == set(ref) and all(torch.equal(got[k], ref[k]) for k in ref)
     report = evaluate(det, gen_root, EvalConfig(online_steps=2, samplings=2, faults="all"), identity=ident)
     assert report["counts"]["scored"] == 8 and not report["failed"]
     assert report["online"]["available"] and report["online"]["calls"] == "predict_partial"

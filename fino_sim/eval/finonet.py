@@ -74,6 +74,7 @@ class FinoNetDetector:
         self.seed = int(seed)
         self.name = f"FINO-Net ({self.path.name}, {'+'.join(self.modalities)})"
         self._torch = torch
+        self._audio_key, self._audio_features = None, None
 
     def config_dict(self) -> dict:
         cfg = self.ckpt.get("config")
@@ -88,8 +89,21 @@ class FinoNetDetector:
         }
 
     def inputs(self, obs, frames: np.ndarray) -> dict:
-        """Network input tensors (unbatched) for these frames of ``obs``."""
-        return observation_inputs(obs, frames, self.modalities, self.preprocess)
+        """Network input tensors (unbatched) for these frames of ``obs``, as :func:`observation_inputs` gives them.
+
+        The MFCCs of the last waveform seen are kept: the bench calls ``predict_partial`` several times on the
+        same cut observation (one per frame sampling), and the audio does not depend on the frames.
+        """
+        vision = [m for m in self.modalities if m != "audio"]
+        out = observation_inputs(obs, frames, vision, self.preprocess) if vision else {}
+        if "audio" in self.modalities:
+            if obs.audio is None:
+                raise ValueError("this FINO-Net uses audio and the observation has none (no WAV)")
+            if self._audio_key is not obs.audio:       # identity: the cache holds the array, so it cannot be reused
+                self._audio_key = obs.audio
+                self._audio_features = observation_inputs(obs, frames, ("audio",), self.preprocess)["audio"]
+            out["audio"] = self._audio_features
+        return out
 
     def score(self, inputs: dict) -> float:
         torch = self._torch
