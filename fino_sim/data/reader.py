@@ -7,6 +7,10 @@ timestamp pairing, timestamps, WAV headers. Loading checks content (PNG/TIFF/WAV
 shapes); ``check="content"`` does that for every bag at construction. Every problem is a
 :class:`DatasetError` naming the file and what was expected; with ``on_error="skip"`` the bag is left
 out, listed in ``.skipped`` and in a :class:`SkippedBagsWarning`.
+
+Annotation names may be bag numbers (``12``, the released label files) or ``<bag>_<suffix>`` (``12_345``,
+what ``fino-sim generate`` writes and the reference code parses); bags are keyed by their number
+everywhere (folders, recorded phases, the split), so both forms give the same dataset.
 """
 from __future__ import annotations
 
@@ -377,8 +381,10 @@ class FailureDataset(Dataset):
 
     Each item is a dict: ``rgb`` (T x 3 x S x S float32 in [0, rgb_max]), ``depth`` (T x 1 x S x S
     float32 in [0, depth_max]), ``audio`` (n_mfcc x n_windows float32), ``label`` (long), ``frames``
-    (the T frame indices drawn), ``task`` and ``bag`` (str); T = n_first + n_last = 8, S = 224 with the
-    defaults. Only the requested modalities are loaded.
+    (the T frame indices drawn), ``task`` and ``bag`` (str, the bag number); T = n_first + n_last = 8,
+    S = 224 with the defaults. Only the requested modalities are loaded. The tensors come from
+    :func:`fino_sim.data.preprocess.network_inputs`; ``PreprocessConfig.reference()`` gives exactly the
+    reference code's input.
 
     Arguments: ``tasks`` ("all" = every action folder present, or names), ``split`` (train / val /
     test / all, see :class:`SplitConfig`), ``require`` (modalities whose files a bag must have although
