@@ -135,11 +135,11 @@ class FinoTaskEnv(gym.Env):
         self._act_left_grip = slice(*split["left_gripper"]) if "left_gripper" in split else None
 
     def _home_pose(self):
-        """Ready pose of the gripper (position, orientation): pointing down above the workspace."""
+        """Ready pose of the gripper (position, orientation): pointing down at ``HOME``, beside the workspace."""
         return HOME, down()
 
     def _home_robot(self, seconds: float = 3.0) -> None:
-        """Bring the arm once to a ready pose (gripper above the workspace) and make that the reset
+        """Bring the arm once to its ready pose (:meth:`_home_pose`) and make that the reset
         configuration, so every episode starts from rest in the same pose. Robots in
         ``IK_READY`` are first put in an inverse-kinematics posture (see ``posture.py``)."""
         from scipy.spatial.transform import Rotation, Slerp
