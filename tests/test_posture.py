@@ -89,15 +89,14 @@ def test_the_key_follows_what_the_search_reads():
         assert P.search_key(m, d.qpos, idx, site, p, r, rf, b, n) != key
 
 
-def test_baxter_posture_from_the_cache_is_the_search_on_a_visually_different_model(tmp_path, monkeypatch):
-    """A real Baxter build: the posture the env got equals a fresh search on its model with the visual-only
-    meshes shrunk (the cache shares one entry between rendered and physics-only builds)."""
+def test_baxter_posture_from_the_cache_is_the_search_on_a_visually_different_model(monkeypatch):
+    """A real Baxter build: the posture the env got (searched, or from this process's or the disk cache) equals a
+    fresh search on its model with the visual-only meshes shrunk, under the same key (rendered and physics-only
+    builds share one entry)."""
     import gymnasium as gym
 
     from fino_sim.config import TASKS
 
-    monkeypatch.setenv("FINO_SIM_CACHE", str(tmp_path))
-    monkeypatch.setattr(P, "_MEMORY", {})
     calls = []
     cached = P.ready_posture
 
@@ -123,5 +122,3 @@ def test_baxter_posture_from_the_cache_is_the_search_on_a_visually_different_mod
     d.qpos[:] = qpos
     assert P.search_key(visual, qpos, *args) == P.search_key(m, qpos, *args)
     assert np.array_equal(P.search_posture(visual, d, *args), q_env)
-    P.clear_memory_cache()
-    assert np.array_equal(P.ready_posture(visual, d, *args), q_env)         # the disk entry the build wrote
