@@ -207,6 +207,8 @@ class ModalVoice:
         h = (self.c[:, None] * pn).imag.sum(0)
         h[0] += db_to_gain(mat.click_db)  # the pulse itself: rigid-body acceleration noise
         self.h = h
+        # G: the state's ringing over the next frame (y = Im(z @ G)); Q: a frame's excitation into the
+        # state at the frame's end (z' = z p^frame + x @ Q)
         self.G = self.c[:, None] * pn * self.p[:, None]
         self.Q = np.ascontiguousarray(pn[:, ::-1].T)
         self.p_frame = self.p ** frame
