@@ -233,7 +233,8 @@ def _add_backend_options(p: argparse.ArgumentParser) -> None:
                         "with ray, --workers caps the tasks running at once (default: every CPU of the cluster)")
     p.add_argument("--address", default=None,
                    help="with --backend ray: 'auto' (the cluster `ray start` runs on this machine), HOST:PORT of "
-                        "the head node, or none: a Ray instance on this machine for this run")
+                        "the head node, 'local' (a new Ray instance here for this run), or none: $RAY_ADDRESS, else "
+                        "the cluster `ray start` runs here, else a new instance")
 
 
 def _dataset_dir(path: str) -> Path:

@@ -87,10 +87,12 @@ def _remote(ray):
 # ----------------------------------------------------------------------------- the backend
 @dataclass
 class RayBackend:
-    """Jobs as Ray tasks. ``address``: None or ``"local"`` starts a Ray instance on this machine for the run
-    (stopped after it), ``"auto"`` joins the cluster that ``ray start`` runs on this machine, ``HOST:PORT``
-    the cluster whose head node listens there (``ray start --head`` prints it), ``ray://HOST:PORT`` through
-    Ray Client. If this process has already called ``ray.init``, that connection is used as it is.
+    """Jobs as Ray tasks. ``address``: ``"auto"`` joins the cluster that ``ray start`` runs on this machine,
+    ``HOST:PORT`` the cluster whose head node listens there (``ray start --head`` prints it), ``ray://HOST:PORT``
+    goes through Ray Client, ``"local"`` starts a new Ray instance on this machine for the run, and None does
+    what ``ray.init()`` does: ``$RAY_ADDRESS``, else the cluster ``ray start`` runs here, else a new instance.
+    An instance started for a run is stopped after it. If this process has already called ``ray.init``, that
+    connection is used as it is.
 
     ``workers``: the most tasks running at once (None: every CPU of the cluster); ``max_retries``: how many
     times a task whose worker died is run again; ``num_cpus``: CPUs each task reserves; ``initializer()``
