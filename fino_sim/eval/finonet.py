@@ -63,7 +63,10 @@ class FinoNetDetector:
     def __init__(self, checkpoint, device: str = "cpu", seed: int = 0):
         import torch
 
-        from ..detector import load_checkpoint
+        try:
+            from ..detector import load_checkpoint
+        except ImportError:          # the package may not re-export it
+            from ..detector.checkpoint import load_checkpoint
 
         self.path = Path(checkpoint)
         self.device = _device(device)
