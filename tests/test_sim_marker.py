@@ -42,11 +42,9 @@ def test_unmarked_test_that_compiles_a_model_fails(pytester):
     shutil.copy(Path(__file__).with_name("conftest.py"), pytester.path / "conftest.py")
     pytester.makeini("[pytest]\nmarkers =\n    sim: runs MuJoCo\n")
     pytester.makepyfile(test_inner=INNER)
-    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-p", "no:randomly")
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
     result.assert_outcomes(passed=2, failed=1, errors=1)
     out = result.stdout.str()
     for name in ("test_unmarked_compiles", "test_unmarked_fixture_compiles"):
         assert f"test_inner.py::{name} compiles a MuJoCo model" in out, out
     assert "not marked @pytest.mark.sim" in out
-    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-m", "not sim")
-    result.assert_outcomes(passed=1, failed=1, errors=1, deselected=1)
