@@ -1,0 +1,357 @@
+"""FINO-Net (Inceoglu et al.): a vision branch of conv + convLSTM blocks on early-fused RGB-D frames, an audio
+branch of convolutions on MFCCs, late fusion by concatenation and fully connected layers.
+
+Sizes follow the paper (Sec. III-C/D) and the reference model's parameter count (79.0 M at 224x224):
+
+- vision: per block, conv 3x3 -> BN -> ReLU -> conv 3x3 -> BN -> ReLU -> max-pool /2 -> convLSTM 3x3, filters
+  64 / 128 / 128; unpadded convolutions (224 -> 222 -> 220 -> 110 -> ... -> 24), so the last convLSTM's last
+  hidden state is 128 x 24 x 24 = 73 728 features when flattened;
+- audio: conv over (all MFCCs x 32 windows) -> BN -> ReLU, conv 32 windows -> BN -> ReLU, max over time: 64
+  features; audio alone adds one FC of 64 (FINO-Net-A);
+- fusion: concatenation -> FC (1024) -> ReLU -> FC (2 classes).
+
+Dropout (``nn.Dropout``, so ``eval()`` turns it off) follows every conv, convLSTM and hidden FC layer except
+the first conv of block 1 and the last convLSTM of block 3 ("central dropout", Sec. III-D). The classifier
+layer has no dropout after it: it outputs the logits.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Optional, Sequence
+
+import torch
+from torch import nn
+
+MODALITIES = ("rgb", "depth", "audio")
+VISUAL_FEATURES = ("flatten", "pool")
+
+
+def _check_int(name: str, value, minimum: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"FinoNetConfig.{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _check_number(name: str, value, lo: float, hi: Optional[float] = None, lo_open: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok = ok and (value > lo if lo_open else value >= lo) and (hi is None or value <= hi)
+    if not ok:
+        bound = f"{'>' if lo_open else '>='} {lo}" + (f" and <= {hi}" if hi is not None else "")
+        raise ValueError(f"FinoNetConfig.{name} must be a number {bound}, got {value!r}")
+
+
+@dataclass
+class FinoNetConfig:
+    """Every size of FINO-Net and its optimizer settings. :meth:`paper` and :meth:`small` are the named configs.
+
+    ``n_first + n_last`` frames of ``image_size`` x ``image_size`` and ``n_mfcc`` x ``n_windows`` MFCCs are the
+    input (the preprocessing is built from these fields). ``visual_feature``: "flatten" (the paper: the last
+    hidden state flattened) or "pool" (its spatial mean, one value per filter). The fused width is computed
+    from the sizes (:meth:`fused_size`), never given.
+    """
+
+    name: str = "paper"
+    image_size: int = 224
+    n_first: int = 4
+    n_last: int = 4
+    vision_filters: tuple[int, ...] = (64, 128, 128)
+    conv_kernel: int = 3
+    lstm_kernel: int = 3
+    visual_feature: str = "flatten"
+    n_mfcc: int = 20
+    n_windows: int = 3500
+    audio_filters: tuple[int, int] = (64, 64)
+    audio_kernel: int = 32
+    audio_fc: int = 64                 # the audio-only model's FC before the classifier
+    fusion_width: int = 1024
+    dropout: float = 0.4
+    batch_norm: bool = True
+    # optimizer (Adam) and batching
+    lr: float = 1e-6
+    weight_decay: float = 0.0
+    batch_size: int = 16
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"FinoNetConfig.name must be a non-empty string, got {self.name!r}")
+        try:
+            self.vision_filters = tuple(self.vision_filters)
+            self.audio_filters = tuple(self.audio_filters)
+        except TypeError:
+            raise ValueError("FinoNetConfig.vision_filters and audio_filters must be sequences of integers") from None
+        for name in ("image_size", "n_first", "n_last", "conv_kernel", "lstm_kernel", "n_mfcc", "n_windows",
+                     "audio_kernel", "audio_fc", "fusion_width", "batch_size"):
+            _check_int(name, getattr(self, name))
+        if not self.vision_filters:
+            raise ValueError("FinoNetConfig.vision_filters is empty; expected one filter count per block")
+        for i, f in enumerate(self.vision_filters):
+            _check_int(f"vision_filters[{i}]", f)
+        if len(self.audio_filters) != 2:
+            raise ValueError(f"FinoNetConfig.audio_filters must hold two filter counts, got {self.audio_filters!r}")
+        for i, f in enumerate(self.audio_filters):
+            _check_int(f"audio_filters[{i}]", f)
+        if self.lstm_kernel % 2 != 1:
+            raise ValueError(f"FinoNetConfig.lstm_kernel must be odd (the convLSTM keeps its map size), "
+                             f"got {self.lstm_kernel}")
+        if self.visual_feature not in VISUAL_FEATURES:
+            raise ValueError(f"FinoNetConfig.visual_feature must be one of {VISUAL_FEATURES}, "
+                             f"got {self.visual_feature!r}")
+        if not isinstance(self.batch_norm, bool):
+            raise ValueError(f"FinoNetConfig.batch_norm must be True or False, got {self.batch_norm!r}")
+        _check_number("dropout", self.dropout, 0.0, 1.0)
+        if self.dropout >= 1.0:
+            raise ValueError(f"FinoNetConfig.dropout must be < 1, got {self.dropout!r}")
+        _check_number("lr", self.lr, 0.0, lo_open=True)
+        _check_number("weight_decay", self.weight_decay, 0.0)
+        sizes = self.vision_sizes()
+        if sizes[-1] < 1:
+            raise ValueError(f"FinoNetConfig.image_size {self.image_size} is too small for {len(self.vision_filters)} "
+                             f"unpadded blocks (map sizes {sizes}); expected a final map of at least 1x1")
+        if self.audio_windows_out() < 1:
+            raise ValueError(f"FinoNetConfig.n_windows {self.n_windows} is too short for two convolutions of "
+                             f"{self.audio_kernel} windows; expected at least {2 * self.audio_kernel - 1}")
+
+    # -- named configs --
+
+    @classmethod
+    def paper(cls) -> "FinoNetConfig":
+        """The published model: 224x224, filters 64/128/128, flattened feature, Adam lr 1e-6, batch 16 (for a GPU)."""
+        return cls()
+
+    @classmethod
+    def small(cls) -> "FinoNetConfig":
+        """A CPU-sized FINO-Net: 64x64 frames, filters 16/32/32, the last hidden state pooled to 32 features.
+
+        The audio branch keeps the paper's kernels and 3500 windows with 16 filters; the fused FC is 64 wide.
+        Adam lr 1e-3, batch 8: chosen by measurement on generated data (see the README, Train and fine-tune).
+        """
+        return cls(name="small", image_size=64, vision_filters=(16, 32, 32), visual_feature="pool",
+                   audio_filters=(16, 16), audio_fc=16, fusion_width=64, lr=1e-3, batch_size=8)
+
+    @classmethod
+    def named(cls, name: str) -> "FinoNetConfig":
+        if name == "paper":
+            return cls.paper()
+        if name == "small":
+            return cls.small()
+        raise ValueError(f"unknown config {name!r}; valid configs: paper, small")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "config") -> "FinoNetConfig":
+        if not isinstance(d, dict):
+            raise ValueError(f"{where} is a {type(d).__name__}; expected a FinoNetConfig as a dict")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{where} has field(s) {', '.join(unknown)} that this fino-sim's FinoNetConfig "
+                             f"does not know")
+        missing = sorted(known - set(d))
+        if missing:
+            raise ValueError(f"{where} lacks FinoNetConfig field(s) {', '.join(missing)}")
+        return cls(**d)
+
+    # -- derived sizes --
+
+    @property
+    def n_frames(self) -> int:
+        return self.n_first + self.n_last
+
+    def vision_sizes(self) -> list[int]:
+        """Map size after each block: two unpadded convs (each -(k-1)), then max-pool /2 (floor)."""
+        s, out = self.image_size, []
+        for _ in self.vision_filters:
+            s = (s - 2 * (self.conv_kernel - 1)) // 2 if s - 2 * (self.conv_kernel - 1) >= 2 else 0
+            out.append(s)
+        return out
+
+    def vision_features(self) -> int:
+        c = self.vision_filters[-1]
+        return c if self.visual_feature == "pool" else c * self.vision_sizes()[-1] ** 2
+
+    def audio_windows_out(self) -> int:
+        return self.n_windows - 2 * (self.audio_kernel - 1)
+
+    def audio_features(self) -> int:
+        return self.audio_filters[-1]
+
+    def fused_size(self, modalities: Sequence[str] = MODALITIES) -> int:
+        """Width of the concatenated feature fed to the fusion FC for these modalities."""
+        mods = set(modalities)
+        vision = self.vision_features() if mods & {"rgb", "depth"} else 0
+        return vision + (self.audio_features() if "audio" in mods else 0)
+
+
+class ConvLSTMCell(nn.Module):
+    """LSTM cell whose gates are convolutions over [input, hidden] (Shi et al. 2015); padded, so H x W is kept."""
+
+    def __init__(self, in_channels: int, hidden: int, kernel: int):
+        super().__init__()
+        self.hidden = hidden
+        self.gates = nn.Conv2d(in_channels + hidden, 4 * hidden, kernel, padding=kernel // 2)
+
+    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        h, c = state
+        i, f, o, g = self.gates(torch.cat([x, h], dim=1)).chunk(4, dim=1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        return h, c
+
+
+class ConvLSTM(nn.Module):
+    """Runs a :class:`ConvLSTMCell` over (B, T, C, H, W) from a zero state; returns every hidden state."""
+
+    def __init__(self, in_channels: int, hidden: int, kernel: int):
+        super().__init__()
+        self.cell = ConvLSTMCell(in_channels, hidden, kernel)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, t, _, h, w = x.shape
+        state = (x.new_zeros(b, self.cell.hidden, h, w), x.new_zeros(b, self.cell.hidden, h, w))
+        out = []
+        for k in range(t):
+            state = self.cell(x[:, k], state)
+            out.append(state[0])
+        return torch.stack(out, dim=1)
+
+
+def _conv_unit(cin: int, cout: int, kernel: int, bn: bool, dropout: Optional[float]) -> nn.Sequential:
+    layers: list[nn.Module] = [nn.Conv2d(cin, cout, kernel)]
+    if bn:
+        layers.append(nn.BatchNorm2d(cout))
+    layers.append(nn.ReLU(inplace=True))
+    if dropout is not None:
+        layers.append(nn.Dropout(dropout))
+    return nn.Sequential(*layers)
+
+
+class VisionBlock(nn.Module):
+    """conv -> BN -> ReLU (-> dropout), twice, max-pool /2, convLSTM (-> dropout), applied frame-wise then over time."""
+
+    def __init__(self, cin: int, cout: int, cfg: FinoNetConfig, first: bool, last: bool):
+        super().__init__()
+        p = cfg.dropout
+        self.convs = nn.Sequential(_conv_unit(cin, cout, cfg.conv_kernel, cfg.batch_norm, None if first else p),
+                                   _conv_unit(cout, cout, cfg.conv_kernel, cfg.batch_norm, p),
+                                   nn.MaxPool2d(2))
+        self.lstm = ConvLSTM(cout, cout, cfg.lstm_kernel)
+        self.lstm_dropout = nn.Identity() if last else nn.Dropout(p)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, t = x.shape[:2]
+        y = self.convs(x.flatten(0, 1))
+        y = y.unflatten(0, (b, t))
+        return self.lstm_dropout(self.lstm(y))
+
+
+class VisionBranch(nn.Module):
+    """Three (by default) :class:`VisionBlock`; the feature is the last block's hidden state at the last time step."""
+
+    def __init__(self, in_channels: int, cfg: FinoNetConfig):
+        super().__init__()
+        chans = (in_channels,) + cfg.vision_filters
+        n = len(cfg.vision_filters)
+        self.blocks = nn.ModuleList(VisionBlock(chans[i], chans[i + 1], cfg, first=i == 0, last=i == n - 1)
+                                    for i in range(n))
+        self.pool = cfg.visual_feature == "pool"
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for block in self.blocks:
+            x = block(x)
+        last = x[:, -1]
+        return last.mean(dim=(2, 3)) if self.pool else last.flatten(1)
+
+
+class AudioBranch(nn.Module):
+    """conv (n_mfcc x k) -> BN -> ReLU -> dropout, conv k -> BN -> ReLU -> dropout, max over time."""
+
+    def __init__(self, cfg: FinoNetConfig):
+        super().__init__()
+        f1, f2 = cfg.audio_filters
+        p = cfg.dropout
+        self.conv1 = nn.Conv2d(1, f1, (cfg.n_mfcc, cfg.audio_kernel))
+        bn1 = [nn.BatchNorm1d(f1)] if cfg.batch_norm else []
+        bn2 = [nn.BatchNorm1d(f2)] if cfg.batch_norm else []
+        self.post1 = nn.Sequential(*bn1, nn.ReLU(inplace=True), nn.Dropout(p))
+        self.conv2 = nn.Sequential(nn.Conv1d(f1, f2, cfg.audio_kernel), *bn2, nn.ReLU(inplace=True), nn.Dropout(p))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.conv1(x.unsqueeze(1)).squeeze(2)        # (B, f1, windows - k + 1)
+        y = self.conv2(self.post1(y))
+        return y.amax(dim=2)
+
+
+class FinoNet(nn.Module):
+    """FINO-Net for the given modalities; ``model(rgb=, depth=, audio=)`` returns (B, 2) logits (1 = failure).
+
+    Inputs are batched as :class:`fino_sim.data.FailureDataset` yields them: rgb (B, T, 3, S, S), depth
+    (B, T, 1, S, S), audio (B, n_mfcc, n_windows). RGB and depth are stacked on the channel axis (early fusion).
+    """
+
+    def __init__(self, config: FinoNetConfig, modalities: Sequence[str] = MODALITIES):
+        super().__init__()
+        if not isinstance(config, FinoNetConfig):
+            raise ValueError(f"config must be a FinoNetConfig, got {type(config).__name__}")
+        mods = (modalities,) if isinstance(modalities, str) else tuple(modalities)
+        for m in mods:
+            if m not in MODALITIES:
+                raise ValueError(f"unknown modality {m!r}; valid: {', '.join(MODALITIES)}")
+        if not mods or len(set(mods)) != len(mods):
+            raise ValueError(f"modalities must be a non-empty set of {', '.join(MODALITIES)}, got {modalities!r}")
+        self.config = config
+        self.modalities = tuple(m for m in MODALITIES if m in mods)        # canonical order
+        self.vision_channels = 3 * ("rgb" in mods) + ("depth" in mods)
+        p = config.dropout
+        self.vision = VisionBranch(self.vision_channels, config) if self.vision_channels else None
+        self.audio = AudioBranch(config) if "audio" in mods else None
+        if self.modalities == ("audio",):
+            self.fusion = nn.Sequential(nn.Linear(config.audio_features(), config.audio_fc), nn.ReLU(inplace=True),
+                                        nn.Dropout(p), nn.Linear(config.audio_fc, 2))
+        else:
+            self.fusion = nn.Sequential(nn.Linear(config.fused_size(self.modalities), config.fusion_width),
+                                        nn.ReLU(inplace=True), nn.Dropout(p), nn.Linear(config.fusion_width, 2))
+
+    def _check(self, name: str, x, expected: tuple) -> None:
+        if not isinstance(x, torch.Tensor):
+            raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+        shape = tuple(x.shape)
+        if len(shape) != len(expected) or any(e is not None and s != e for s, e in zip(shape, expected, strict=False)):
+            want = "(" + ", ".join("B" if e is None else str(e) for e in expected) + ")"
+            cfg = self.config
+            raise ValueError(f"{name} has shape {shape}; this model ({cfg.name} config) expects {want} "
+                             f"(image_size {cfg.image_size}, {cfg.n_frames} frames, {cfg.n_mfcc} MFCCs x "
+                             f"{cfg.n_windows} windows): was the data preprocessed with the model's PreprocessConfig?")
+
+    def forward(self, rgb: Optional[torch.Tensor] = None, depth: Optional[torch.Tensor] = None,
+                audio: Optional[torch.Tensor] = None) -> torch.Tensor:
+        given = {"rgb": rgb, "depth": depth, "audio": audio}
+        extra = [m for m, v in given.items() if v is not None and m not in self.modalities]
+        if extra:
+            raise ValueError(f"this FinoNet was built for {', '.join(self.modalities)}; got {', '.join(extra)} too")
+        missing = [m for m in self.modalities if given[m] is None]
+        if missing:
+            raise ValueError(f"this FinoNet was built for {', '.join(self.modalities)}; {', '.join(missing)} not given")
+        cfg = self.config
+        s, t = cfg.image_size, cfg.n_frames
+        batch = None
+        for m, c in (("rgb", 3), ("depth", 1)):
+            if given[m] is not None:
+                self._check(m, given[m], (batch, t, c, s, s))
+                batch = given[m].shape[0]
+        if audio is not None:
+            self._check("audio", audio, (batch, cfg.n_mfcc, cfg.n_windows))
+        feats = []
+        if self.vision is not None:
+            x = torch.cat([v for v in (rgb, depth) if v is not None], dim=2) if rgb is not None and depth is not None \
+                else (rgb if rgb is not None else depth)
+            feats.append(self.vision(x))
+        if self.audio is not None:
+            feats.append(self.audio(audio))
+        return self.fusion(torch.cat(feats, dim=1) if len(feats) > 1 else feats[0])
+
+    def branch_parameters(self) -> dict[str, int]:
+        """Parameter counts of the vision branch, the audio branch and the fusion layers."""
+        def count(m):
+            return 0 if m is None else sum(p.numel() for p in m.parameters())
+        return {"vision": count(self.vision), "audio": count(self.audio), "fusion": count(self.fusion)}

@@ -1,0 +1,500 @@
+"""Training and fine-tuning FINO-Net on FailureDataset episodes (``fino-sim train`` / ``fino-sim finetune``).
+
+One run writes into its ``out`` folder:
+
+- ``best.pt``: the model of the best validation epoch (weighted F1, ties broken by the lower validation loss);
+- ``last.pt``: the same checkpoint format plus the training state (optimizer, epoch, batch, early-stopping
+  state, torch RNG, log), written at every epoch end and every ``checkpoint_every`` batches;
+- ``train_log.jsonl``: one line per finished epoch;
+- ``metrics.json``: written once at the end, after the test split is scored with ``best.pt``.
+
+Every file is written to a temporary name and renamed. Randomness: the model's initial weights and dropout
+come from ``torch.manual_seed(seed)`` (its state is saved with ``last.pt``); the batch order of epoch ``e`` is a
+permutation drawn from ``numpy.random.default_rng([seed, e])``; the frames and augmentation of each item come
+from the dataset's own generator (seed, epoch, bag). So a run killed at any point and resumed with ``resume``
+replays the same batches with the same RNG state and ends with the same metrics as an uninterrupted run (on
+CPU; GPU kernels are not bit-reproducible in general).
+
+The epoch reaches DataLoader workers through the sampler: each index is an ``(epoch, i)`` pair, and the worker's
+copy of the dataset calls ``set_epoch`` before loading, so persistent workers still draw new frames each epoch.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Optional
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from fino_sim.metrics import classification_metrics, metrics_report
+
+from .checkpoint import (
+    CheckpointError,
+    check_preprocess,
+    load_checkpoint,
+    preprocess_for,
+    preprocess_from_dict,
+    read_checkpoint,
+    save_checkpoint,
+)
+from .model import MODALITIES, FinoNet, FinoNetConfig
+
+FREEZE = ("none", "vision", "audio")
+#: TrainOptions fields that may change when a run is resumed (they do not change what is computed on CPU).
+RESUMABLE_CHANGES = ("epochs", "num_workers", "device", "progress", "checkpoint_every", "resume", "threads")
+
+
+@dataclass
+class TrainOptions:
+    """Options of one training (``checkpoint`` is None) or fine-tuning (``checkpoint`` is a ``.pt``) run."""
+
+    data: str
+    out: str
+    modalities: tuple[str, ...] = MODALITIES
+    config: Any = "small"                        # a FinoNetConfig or its name (train); ignored when fine-tuning
+    tasks: Any = "all"
+    epochs: int = 50
+    patience: int = 10                           # epochs without a better validation score before stopping
+    batch_size: Optional[int] = None             # None: the config's
+    lr: Optional[float] = None                   # None: the config's
+    num_workers: int = 0
+    device: str = "auto"
+    amp: bool = False
+    seed: int = 0
+    resume: bool = False
+    checkpoint_every: int = 0                    # also save last.pt every N batches (0: at epoch ends only)
+    progress: bool = True
+    threads: Optional[int] = None                # torch CPU threads (None: torch's default, one per core)
+    checkpoint: Optional[str] = None             # fine-tuning: the checkpoint to start from
+    annotations: Optional[str] = None            # folder of <action>_annotation.txt files (the released labels)
+    freeze: str = "none"                         # fine-tuning: "vision", "audio" or "none"
+
+    def __post_init__(self):
+        mods = (self.modalities,) if isinstance(self.modalities, str) else tuple(self.modalities)
+        mods = tuple(m.strip() for part in mods for m in part.split(",") if m.strip())
+        for m in mods:
+            if m not in MODALITIES:
+                raise ValueError(f"unknown modality {m!r}; valid: {', '.join(MODALITIES)}")
+        if not mods:
+            raise ValueError(f"modalities is empty; choose from {', '.join(MODALITIES)}")
+        self.modalities = tuple(m for m in MODALITIES if m in mods)
+        if isinstance(self.tasks, str) and self.tasks != "all":
+            self.tasks = tuple(t.strip() for t in self.tasks.split(",") if t.strip())
+        elif not isinstance(self.tasks, str):
+            self.tasks = tuple(self.tasks)
+        for name in ("threads", "batch_size"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name, minimum in (("epochs", 1), ("patience", 1), ("num_workers", 0), ("seed", 0), ("checkpoint_every", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+                raise ValueError(f"{name} must be an integer >= {minimum}, got {v!r}")
+        if self.lr is not None and not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be a positive number, got {self.lr!r}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
+        if self.freeze not in FREEZE:
+            raise ValueError(f"freeze must be one of {', '.join(FREEZE)}, got {self.freeze!r}")
+        if self.checkpoint is None:
+            if not isinstance(self.config, FinoNetConfig):
+                FinoNetConfig.named(self.config)       # raises on an unknown name
+            if self.freeze != "none":
+                raise ValueError("freeze applies to fine-tuning (a checkpoint to start from); "
+                                 "training starts from scratch")
+
+    def fingerprint(self) -> dict:
+        d = asdict(self)
+        if isinstance(self.config, FinoNetConfig):
+            d["config"] = self.config.to_dict()
+        for k in RESUMABLE_CHANGES:
+            d.pop(k)
+        d["modalities"] = list(d["modalities"])
+        d["tasks"] = d["tasks"] if isinstance(d["tasks"], str) else list(d["tasks"])
+        return d
+
+
+# ---- data ----------------------------------------------------------------------------------------
+
+class EpochDataset(Dataset):
+    """Wraps a FailureDataset so that an index ``(epoch, i)`` loads item ``i`` as drawn in that epoch."""
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key) -> dict:
+        epoch, i = key
+        if self.dataset.epoch != epoch:
+            self.dataset.set_epoch(int(epoch))
+        return self.dataset[int(i)]
+
+
+class EpochSampler(Sampler):
+    """Yields ``(epoch, i)``; shuffled by ``default_rng([seed, epoch])`` when ``shuffle``; ``start`` skips items."""
+
+    def __init__(self, n: int, seed: int, shuffle: bool):
+        self.n, self.seed, self.shuffle = n, seed, shuffle
+        self.epoch, self.start = 0, 0
+
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
+        self.epoch, self.start = int(epoch), int(start)
+
+    def order(self) -> np.ndarray:
+        return np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else np.arange(self.n)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        for i in self.order()[self.start:]:
+            yield self.epoch, int(i)
+
+    def __len__(self) -> int:
+        return self.n - self.start
+
+
+def _worker_init(_):
+    torch.set_num_threads(1)     # workers decode; the main process's threads run the model
+
+
+def make_loader(dataset, batch_size: int, seed: int, shuffle: bool,
+                num_workers: int = 0) -> tuple[DataLoader, EpochSampler]:
+    """A DataLoader over ``dataset`` whose sampler carries the epoch to (persistent) workers."""
+    sampler = EpochSampler(len(dataset), seed, shuffle)
+    # the loader's own generator: creating an iterator draws a worker base seed, which must not advance the
+    # global torch RNG that dropout uses (a resumed run re-creates its iterator mid-epoch)
+    loader = DataLoader(EpochDataset(dataset), batch_size=batch_size, sampler=sampler, num_workers=num_workers,
+                        persistent_workers=num_workers > 0, worker_init_fn=_worker_init if num_workers else None,
+                        generator=torch.Generator().manual_seed(seed))
+    return loader, sampler
+
+
+def model_inputs(batch: dict, modalities, device) -> dict:
+    return {m: batch[m].to(device, non_blocking=True) for m in modalities}
+
+
+# ---- evaluation ---------------------------------------------------------------------------------
+
+@torch.no_grad()
+def predict(model: FinoNet, loader: DataLoader, device, amp: bool = False) -> dict:
+    """Failure probabilities of every item: labels, scores, tasks, bags and the mean cross-entropy."""
+    model.eval()
+    ys, scores, tasks, bags, loss_sum = [], [], [], [], 0.0
+    for batch in loader:
+        with torch.autocast(device_type=device.type, enabled=amp):
+            logits = model(**model_inputs(batch, model.modalities, device))
+        logits = logits.float()
+        y = batch["label"].to(device)
+        loss_sum += float(nn.functional.cross_entropy(logits, y, reduction="sum"))
+        scores.append(torch.softmax(logits, dim=1)[:, 1].cpu().double().numpy())
+        ys.append(batch["label"].numpy())
+        tasks += list(batch["task"])
+        bags += list(batch["bag"])
+    y = np.concatenate(ys) if ys else np.zeros(0, np.int64)
+    return {"y": y, "score": np.concatenate(scores) if scores else np.zeros(0), "task": tasks, "bag": bags,
+            "loss": loss_sum / max(len(y), 1)}
+
+
+def evaluate(model: FinoNet, dataset, batch_size: int = 8, device="cpu", num_workers: int = 0,
+             threshold: float = 0.5) -> dict:
+    """metrics_report of ``model`` on a FailureDataset (frames as drawn in the dataset's current epoch)."""
+    device = torch.device(device)
+    loader, sampler = make_loader(dataset, batch_size, seed=0, shuffle=False, num_workers=num_workers)
+    sampler.set_epoch(dataset.epoch)
+    p = predict(model.to(device), loader, device)
+    rep = metrics_report(p["y"], p["score"], p["task"], threshold)
+    rep["loss"] = p["loss"]
+    return rep
+
+
+# ---- run ------------------------------------------------------------------------------------------
+
+def _atomic_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _resolve_device(opts: TrainOptions) -> torch.device:
+    if opts.device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is available here (torch.cuda.is_available() is False)")
+    cuda = opts.device == "cuda" or (opts.device == "auto" and torch.cuda.is_available())
+    dev = torch.device("cuda" if cuda else "cpu")
+    if opts.amp and dev.type != "cuda":
+        raise ValueError("--amp (mixed precision) needs a CUDA device; this run is on the CPU")
+    return dev
+
+
+def apply_freeze(model: FinoNet, freeze: str) -> list[nn.Parameter]:
+    """Freeze a branch (no gradients; its batch-norm statistics stay as trained); returns the trainable parameters."""
+    if freeze not in FREEZE:
+        raise ValueError(f"freeze must be one of {', '.join(FREEZE)}, got {freeze!r}")
+    branch = {"vision": model.vision, "audio": model.audio}.get(freeze)
+    if freeze != "none" and branch is None:
+        raise ValueError(f"--freeze {freeze}: the checkpoint's model has no {freeze} branch "
+                         f"(modalities {', '.join(model.modalities)})")
+    for p in model.parameters():
+        p.requires_grad_(True)
+    if branch is not None:
+        for p in branch.parameters():
+            p.requires_grad_(False)
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def _train_mode(model: FinoNet, freeze: str) -> None:
+    model.train()
+    branch = {"vision": model.vision, "audio": model.audio}.get(freeze)
+    if branch is not None:
+        branch.eval()
+
+
+def _split_summary(ds) -> dict:
+    labels = [r.label for r in ds.episodes]
+    return {"n": len(labels), "success": labels.count(0), "failure": labels.count(1), "per_task": ds.counts()}
+
+
+@dataclass
+class _State:
+    epoch: int = 0                       # the epoch in progress (or next to start)
+    batch: int = 0                       # batches of that epoch already done
+    loss_sum: float = 0.0                # train loss summed over that epoch's items so far
+    seen: int = 0
+    correct: int = 0
+    best_f1: float = -1.0
+    best_loss: float = math.inf
+    best_epoch: int = -1
+    bad_epochs: int = 0
+    finished: bool = False
+    stopped_early: bool = False
+    log: list = field(default_factory=list)
+    data_s: float = 0.0                  # this epoch's time waiting for batches
+    compute_s: float = 0.0               # this epoch's forward/backward time
+
+
+def _datasets(opts: TrainOptions, modalities, pre):
+    from fino_sim.data.cache import CachedFailureDataset
+    from fino_sim.data.preprocess import AugmentConfig
+
+    common = dict(tasks=opts.tasks, modalities=modalities, preprocess=pre, seed=opts.seed, annotations=opts.annotations)
+    train = CachedFailureDataset(opts.data, split="train", augment=AugmentConfig.paper(), **common)
+    val = CachedFailureDataset(opts.data, split="val", **common)
+    test = CachedFailureDataset(opts.data, split="test", **common)
+    for name, ds in (("train", train), ("val", val), ("test", test)):
+        if len(ds) == 0:
+            raise ValueError(f"the {name} split of {opts.data} is empty ({len(train)} train, {len(val)} val, "
+                             f"{len(test)} test episodes); the reference split needs a few episodes of each label "
+                             f"per task")
+        check_preprocess(pre, ds.preprocess, what=f"the {name} dataset's preprocessing")
+    return train, val, test
+
+
+def run(opts: TrainOptions, after_batch: Optional[Callable[[int, int], None]] = None, log=None) -> dict:
+    """Train or fine-tune as ``opts`` says; returns the content of ``metrics.json``.
+
+    ``after_batch(epoch, batch)`` is called after every optimizer step (tests use it to kill a run).
+    ``log``: where progress lines go (default stderr). ``opts.threads`` applies for this call only.
+    """
+    threads = torch.get_num_threads()
+    try:
+        return _run(opts, after_batch, log or sys.stderr)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(opts: TrainOptions, after_batch, log) -> dict:
+    out = Path(opts.out)
+    state_path, best_path = out / "last.pt", out / "best.pt"
+    metrics_path, log_path = out / "metrics.json", out / "train_log.jsonl"
+    device = _resolve_device(opts)
+    if opts.threads is not None:
+        torch.set_num_threads(opts.threads)
+    resume = opts.resume and state_path.exists()
+    if not opts.resume and (state_path.exists() or metrics_path.exists()):
+        raise ValueError(f"{out} already holds a run (last.pt / metrics.json); pass --resume to continue it "
+                         f"or choose another --out")
+
+    # model and preprocessing
+    start_ckpt = None
+    if opts.checkpoint is not None:
+        model, start_ckpt = load_checkpoint(opts.checkpoint)
+        cfg, modalities = model.config, model.modalities
+        pre = preprocess_from_dict(start_ckpt["preprocess"], where=f"checkpoint {opts.checkpoint}")
+        pre_expected = preprocess_for(cfg, pre)
+        check_preprocess(pre, pre_expected, what=f"the sizes of checkpoint {opts.checkpoint}'s model config")
+    else:
+        cfg = opts.config if isinstance(opts.config, FinoNetConfig) else FinoNetConfig.named(opts.config)
+        modalities = opts.modalities
+        torch.manual_seed(opts.seed)
+        model = FinoNet(cfg, modalities)
+        pre = preprocess_for(cfg)
+    batch_size = opts.batch_size or cfg.batch_size
+    lr = opts.lr or cfg.lr
+    train_ds, val_ds, test_ds = _datasets(opts, modalities, pre)
+    params = apply_freeze(model, opts.freeze)
+    model.to(device)
+    optimizer = torch.optim.Adam(params, lr=lr, weight_decay=cfg.weight_decay)
+    scaler = torch.amp.GradScaler("cuda", enabled=opts.amp)
+    st = _State()
+    if resume:
+        saved = read_checkpoint(state_path)
+        ts = saved.get("train_state")
+        if ts is None:
+            raise CheckpointError(f"{state_path} holds no training state; it is not a run's last.pt")
+        old, new = ts["options"], opts.fingerprint()
+        diffs = [f"{k}: {old.get(k)!r} then, {new.get(k)!r} now"
+                 for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+        if diffs:
+            raise ValueError(f"--resume: {out} was started with other options ({'; '.join(diffs)}); "
+                             f"only {', '.join(RESUMABLE_CHANGES)} may change")
+        model.load_state_dict(saved["state_dict"], strict=True)
+        model.to(device)
+        optimizer.load_state_dict(ts["optimizer"])
+        scaler.load_state_dict(ts["scaler"])
+        torch.set_rng_state(ts["torch_rng"])
+        if device.type == "cuda" and ts.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state(ts["cuda_rng"])
+        st = _State(**ts["state"])
+    out.mkdir(parents=True, exist_ok=True)
+
+    train_loader, train_sampler = make_loader(train_ds, batch_size, opts.seed, shuffle=True,
+                                              num_workers=opts.num_workers)
+    val_loader, _ = make_loader(val_ds, batch_size, opts.seed, shuffle=False, num_workers=opts.num_workers)
+    test_loader, _ = make_loader(test_ds, batch_size, opts.seed, shuffle=False, num_workers=opts.num_workers)
+    n_batches = math.ceil(len(train_ds) / batch_size)
+    info = {"config": cfg.to_dict(), "modalities": list(modalities), "preprocess": pre.to_dict(), "lr": lr,
+            "batch_size": batch_size, "options": opts.fingerprint()}
+
+    def save_state():
+        ts = {"options": opts.fingerprint(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
+              "torch_rng": torch.get_rng_state(),
+              "cuda_rng": torch.cuda.get_rng_state() if device.type == "cuda" else None,
+              "state": asdict(st)}
+        save_checkpoint(state_path, model, preprocess=pre, train_state=ts)
+
+    def write_log():
+        _atomic_text(log_path, "".join(json.dumps(e) + "\n" for e in st.log))
+
+    from tqdm import tqdm
+
+    loss_fn = nn.CrossEntropyLoss()
+    bar = tqdm(total=opts.epochs * n_batches, initial=min(st.epoch, opts.epochs) * n_batches + st.batch,
+               disable=not opts.progress, file=log, dynamic_ncols=True,
+               desc="fine-tune" if opts.checkpoint else "train")
+    t_run = time.perf_counter()
+    try:
+        while not st.finished and st.epoch < opts.epochs:
+            epoch = st.epoch
+            train_sampler.set_epoch(epoch, start=st.batch * batch_size)
+            _train_mode(model, opts.freeze)
+            t_epoch = t_wait = time.perf_counter()
+            for batch in train_loader:
+                t_got = time.perf_counter()
+                st.data_s += t_got - t_wait
+                inputs = model_inputs(batch, modalities, device)
+                y = batch["label"].to(device)
+                optimizer.zero_grad(set_to_none=True)
+                with torch.autocast(device_type=device.type, enabled=opts.amp):
+                    logits = model(**inputs)
+                    loss = loss_fn(logits.float(), y)
+                scaler.scale(loss).backward()
+                scaler.step(optimizer)
+                scaler.update()
+                st.loss_sum += float(loss.detach()) * len(y)
+                st.seen += len(y)
+                st.correct += int((logits.detach().argmax(1) == y).sum())
+                st.batch += 1
+                t_wait = time.perf_counter()
+                st.compute_s += t_wait - t_got
+                bar.update(1)
+                bar.set_postfix(epoch=epoch + 1, loss=f"{st.loss_sum / st.seen:.4f}",
+                                val_f1="-" if not st.log else f"{st.log[-1]['val_f1']:.3f}")
+                if opts.checkpoint_every and st.batch % opts.checkpoint_every == 0 and st.batch < n_batches:
+                    save_state()
+                if after_batch is not None:
+                    after_batch(epoch, st.batch)
+                t_wait = time.perf_counter()
+            train_s = time.perf_counter() - t_epoch
+            p = predict(model, val_loader, device, opts.amp)
+            val = classification_metrics(p["y"], p["score"])
+            entry = {"epoch": epoch + 1, "train_loss": st.loss_sum / max(st.seen, 1),
+                     "train_acc": st.correct / max(st.seen, 1), "val_loss": p["loss"], "val_f1": val["f1"],
+                     "val_acc": val["accuracy"], "val_auroc": val["auroc"], "train_s": round(train_s, 3),
+                     "data_wait_s": round(st.data_s, 3), "compute_s": round(st.compute_s, 3),
+                     "samples_per_s": round(st.seen / train_s, 3) if train_s > 0 else None}
+            better = val["f1"] > st.best_f1 or (val["f1"] == st.best_f1 and p["loss"] < st.best_loss)
+            if better:
+                st.best_f1, st.best_loss, st.best_epoch, st.bad_epochs = val["f1"], p["loss"], epoch + 1, 0
+                save_checkpoint(best_path, model, preprocess=pre, epoch=epoch + 1, val=val, val_loss=p["loss"],
+                                train=info)
+            else:
+                st.bad_epochs += 1
+            entry["best"] = better
+            st.log.append(entry)
+            st_wait = st.data_s
+            st.epoch, st.batch, st.loss_sum, st.seen, st.correct = epoch + 1, 0, 0.0, 0, 0
+            st.data_s = st.compute_s = 0.0
+            if st.bad_epochs >= opts.patience:
+                st.finished = st.stopped_early = True
+            write_log()
+            save_state()
+            line = (f"epoch {epoch + 1}: train loss {entry['train_loss']:.4f}, val F1 {val['f1']:.3f} "
+                    f"(loss {p['loss']:.4f}){' (best)' if better else ''}; {entry['samples_per_s']} samples/s, "
+                    f"waited {st_wait:.1f} s for data of {train_s:.1f} s")
+            if opts.progress:
+                bar.write(line, file=log)
+            else:
+                print(line, file=log)
+    finally:
+        bar.close()
+
+    if metrics_path.exists() and st.finished:
+        return json.loads(metrics_path.read_text())
+    best_model, best = load_checkpoint(best_path)
+    best_model.to(device)
+    p = predict(best_model, test_loader, device, opts.amp)
+    test = metrics_report(p["y"], p["score"], p["task"])
+    test["loss"] = p["loss"]
+    val_p = predict(best_model, val_loader, device, opts.amp)
+    val = metrics_report(val_p["y"], val_p["score"], val_p["task"])
+    val["loss"] = val_p["loss"]
+    from fino_sim import __version__
+
+    result = {"command": "finetune" if opts.checkpoint else "train", "data": str(opts.data), "out": str(out),
+              "modalities": list(modalities), "config": cfg.to_dict(), "preprocess": _jsonable(pre.to_dict()),
+              "options": _jsonable(opts.fingerprint()), "lr": lr, "batch_size": batch_size, "seed": opts.seed,
+              "start_checkpoint": opts.checkpoint, "freeze": opts.freeze,
+              "splits": {name: _split_summary(ds)
+                         for name, ds in (("train", train_ds), ("val", val_ds), ("test", test_ds))},
+              "best_epoch": best["epoch"], "epochs_run": st.epoch, "stopped_early": st.stopped_early,
+              "val": val, "test": test,
+              "test_predictions": [{"task": t, "bag": b, "label": int(yy), "score": float(s)}
+                                   for t, b, yy, s in zip(p["task"], p["bag"], p["y"], p["score"], strict=True)],
+              "wall_s_this_process": round(time.perf_counter() - t_run, 2), "fino_sim_version": __version__}
+    st.finished = True
+    _atomic_text(metrics_path, json.dumps(result, indent=1) + "\n")
+    save_state()
+    return result
+
+
+def _jsonable(d):
+    if isinstance(d, dict):
+        return {k: _jsonable(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_jsonable(v) for v in d]
+    return d

@@ -1,0 +1,101 @@
+"""A FailureDataset whose MFCCs are computed once per bag and process, for training loops.
+
+An item's MFCCs depend only on the bag's WAV and the preprocessing, never on the epoch (frame draws and
+augmentation touch RGB and depth only), and computing them is the largest share of loading an item at
+low resolution. :class:`CachedFailureDataset` loads the frames through a :class:`FailureDataset` built
+without the audio modality (but requiring the same files, so it indexes the same bags) and adds the MFCCs
+from an in-memory cache, computed by :func:`fino_sim.data.preprocess.network_inputs` exactly as
+``FailureDataset`` does. A cache entry is keyed by the WAV's path, size and modification time and by the
+whole preprocessing config, so a rewritten file or another preprocessing is never served stale. Each
+DataLoader worker holds its own cache; with persistent workers it lives for the whole run.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any, Iterable, Optional
+
+from torch.utils.data import Dataset
+
+from . import preprocess as P
+from .reader import MODALITIES, FailureDataset, read_audio
+
+
+class CachedFailureDataset(Dataset):
+    """``FailureDataset(root, modalities=..., **kwargs)`` with cached MFCCs; the same items, key for key.
+
+    With ``modalities=("audio",)`` items hold ``audio``, ``label``, ``task`` and ``bag`` (no ``frames``: none are
+    drawn). ``cache=False`` turns the cache off (every item computes its MFCCs, as FailureDataset does).
+    """
+
+    def __init__(self, root, modalities: Iterable[str] = MODALITIES, require: Optional[Iterable[str]] = None,
+                 cache: bool = True, **kwargs):
+        mods = (modalities,) if isinstance(modalities, str) else tuple(modalities)
+        req = tuple(dict.fromkeys(mods + (tuple(require) if require is not None else ())))
+        vision = tuple(m for m in mods if m != "audio")
+        self.modalities = mods
+        self.cache_enabled = bool(cache)
+        self.base = FailureDataset(root, modalities=vision or ("audio",), require=req, **kwargs)
+        self._by_key = {r.key: r for r in self.base.episodes}
+        self._mfcc: dict[tuple, Any] = {}
+
+    # the FailureDataset interface the training loop uses
+    def __len__(self) -> int:
+        return len(self.base)
+
+    @property
+    def episodes(self):
+        return self.base.episodes
+
+    @property
+    def epoch(self) -> int:
+        return self.base.epoch
+
+    @property
+    def preprocess(self):
+        return self.base.preprocess
+
+    @property
+    def skipped(self):
+        return self.base.skipped
+
+    @property
+    def root(self):
+        return self.base.root
+
+    @property
+    def generated(self) -> bool:
+        return self.base.generated
+
+    def set_epoch(self, epoch: int) -> None:
+        self.base.set_epoch(epoch)
+
+    def counts(self) -> dict:
+        return self.base.counts()
+
+    def mfcc(self, rec) -> Any:
+        """The bag's MFCC tensor (n_mfcc x n_windows), from the cache when its WAV and preprocessing are unchanged."""
+        st = os.stat(rec.audio)
+        key = (str(rec.audio), st.st_size, st.st_mtime_ns, repr(sorted(self.preprocess.to_dict().items())))
+        if self.cache_enabled and key in self._mfcc:
+            return self._mfcc[key]
+        audio = P.network_inputs(None, None, read_audio(rec.audio, self.preprocess), self.preprocess)["audio"]
+        if self.cache_enabled:
+            self._mfcc[key] = audio
+        return audio
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if "audio" in self.modalities and len(self.modalities) == 1:
+            if not -len(self) <= i < len(self):
+                raise IndexError(f"index {i} out of range for {len(self)} episodes")
+            rec = self.base.episodes[i]
+            import torch
+
+            return {"audio": self.mfcc(rec), "label": torch.tensor(rec.label, dtype=torch.long),
+                    "task": rec.task, "bag": rec.bag}
+        item = self.base[i]
+        if "audio" in self.modalities:
+            item["audio"] = self.mfcc(self._by_key[f"{item['task']}/{item['bag']}"])
+        return item
+
+    def __repr__(self) -> str:
+        return f"CachedFailureDataset({self.base!r}, modalities={self.modalities}, cache={self.cache_enabled})"
