@@ -144,6 +144,66 @@ def cmd_stats(args) -> int:
     return 0
 
 
+def _run_training(args, **kw) -> int:
+    from .detector.train import TrainOptions, run
+
+    opts = TrainOptions(data=args.data, out=args.out, epochs=args.epochs, patience=args.patience, tasks=args.tasks,
+                        batch_size=args.batch_size, lr=args.lr, num_workers=args.num_workers, device=args.device,
+                        amp=args.amp, seed=args.seed, resume=args.resume, checkpoint_every=args.checkpoint_every,
+                        threads=args.threads, progress=not args.no_progress, annotations=args.annotations, **kw)
+    res = run(opts)
+    t = res["test"]["overall"]
+    sizes = ", ".join(f"{s} {res['splits'][s]['n']}" for s in ("train", "val", "test"))
+    print(f"test: weighted F1 {t['f1']:.3f} (majority class {t['majority']['f1']:.3f}), accuracy {t['accuracy']:.3f}, "
+          f"AUROC {'-' if t['auroc'] is None else format(t['auroc'], '.3f')} on {t['n']} episodes; best epoch "
+          f"{res['best_epoch']} of {res['epochs_run']}; splits {sizes} -> {Path(args.out) / 'metrics.json'}")
+    return 0
+
+
+def cmd_train(args) -> int:
+    """Train FINO-Net on a dataset in the FAILURE layout: early stopping on the validation split, the test split
+    scored once at the end with the best-validation checkpoint. Writes best.pt, last.pt (resumable state),
+    train_log.jsonl (one line per epoch) and metrics.json (class-weighted precision/recall/F1, accuracy, AUROC,
+    confusion, overall and per task, beside the majority class) into --out.
+
+    example:
+      fino-sim train --data data/sim --modalities rgb,depth,audio --config small --epochs 50 --out runs/sim
+      fino-sim train --data data/sim --config paper --device cuda --amp --num-workers 4 --out runs/paper --resume
+    """
+    return _run_training(args, modalities=args.modalities, config=args.config)
+
+
+def cmd_finetune(args) -> int:
+    """Fine-tune a trained FINO-Net checkpoint on other data, e.g. the real FAILURE dataset (640x480 frames are
+    cropped as the reference does; annotation.txt with or without onset times, or the released label files via
+    --annotations; only bags with every modality the model needs). The model's modalities, sizes and
+    preprocessing come from the checkpoint. Same outputs as train.
+
+    example:
+      fino-sim finetune --checkpoint runs/sim/best.pt --data FAILURE --annotations labels --freeze vision --out ft
+      fino-sim finetune --checkpoint runs/sim/best.pt --data FAILURE --freeze none --lr 1e-4 --epochs 30 --out runs/real
+    """
+    return _run_training(args, checkpoint=args.checkpoint, freeze=args.freeze)
+
+
+def _add_training_options(p: argparse.ArgumentParser, tasks_help: str) -> None:
+    p.add_argument("--data", required=True, help="dataset folder in the FAILURE layout (generated or real)")
+    p.add_argument("--out", required=True, help="run folder (best.pt, last.pt, train_log.jsonl, metrics.json)")
+    p.add_argument("--epochs", type=int, default=50, help="most epochs to train")
+    p.add_argument("--patience", type=int, default=10, help="stop after this many epochs without a better val F1")
+    p.add_argument("--tasks", default="all", help=tasks_help)
+    p.add_argument("--batch-size", type=int, default=None, help="batch size (default: the config's)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's)")
+    p.add_argument("--num-workers", type=int, default=0, help="persistent DataLoader workers (0: load in this process)")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="auto: cuda when available")
+    p.add_argument("--amp", action="store_true", help="mixed precision (CUDA only)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the weights, batch order, frame draws and augmentation")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt (same options)")
+    p.add_argument("--checkpoint-every", type=int, default=0, help="also save last.pt every N batches (0: epoch ends)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: one per core)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar; one line per epoch instead")
+
+
 def cmd_eval(args) -> int:
     """Put a failure detector (a FINO-Net checkpoint, 'module:attr', or a reference detector: always-failure,
     audio-energy) through a dataset's episodes, read from disk, and write report.json, report.md and PNG plots:
@@ -312,6 +372,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _add_verb(sub, "stats", cmd_stats, "print counts per task x label x failure type, lengths, onsets")
     p.add_argument("data", help="dataset folder (generated or real FAILURE data)")
+
+    p = _add_verb(sub, "train", cmd_train, "train FINO-Net (early stopping on val, test scored once)")
+    _add_training_options(p, tasks_help)
+    p.add_argument("--modalities", default="rgb,depth,audio", help="comma list of rgb, depth, audio")
+    p.add_argument("--config", default="small", choices=("small", "paper"), help="model sizes and optimizer settings")
+    p.set_defaults(annotations=None)
+
+    p = _add_verb(sub, "finetune", cmd_finetune, "fine-tune a FINO-Net checkpoint, e.g. on the real FAILURE data")
+    p.add_argument("--checkpoint", required=True, help="the checkpoint to start from, e.g. runs/sim/best.pt")
+    _add_training_options(p, tasks_help)
+    p.add_argument("--annotations", default=None,
+                   help="folder of the released <action>_annotation.txt files, used instead of annotation.txt")
+    p.add_argument("--freeze", default="none", choices=("none", "vision", "audio"), help="branch kept as trained")
 
     p = _add_verb(sub, "eval", cmd_eval,
                   "test a failure detector on episodes: metrics, online delay, stress, faults, twins")
