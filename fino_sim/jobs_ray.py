@@ -129,7 +129,9 @@ class RayBackend:
         ray = _import_ray()
         if ray.is_initialized():
             return self
-        where = ("a new local Ray instance" if self.address in (None, "local") else
+        where = ("a new local Ray instance" if self.address == "local" else
+                 "Ray ($RAY_ADDRESS, else the cluster `ray start` runs here, else a new instance)"
+                 if self.address is None else
                  "the Ray cluster of this machine (address auto)" if self.address == "auto" else
                  f"the Ray cluster at {self.address}")
         if self.address not in (None, "local", "auto"):
