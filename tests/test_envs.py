@@ -8,13 +8,12 @@ envs are built once per module (building costs seconds, resets are cheap).
 import random
 import warnings
 
-import fino_sim  # noqa: F401  (registers the ids, selects EGL before MuJoCo loads)
-
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
+import fino_sim  # noqa: F401  (registers the ids, selects EGL before MuJoCo loads)
 from fino_sim import Episode, FailureSpec, run_episode
 from fino_sim.config import CROP_BOX, FAILURE_TYPES, MODES, ROBOTS, TASKS
 from fino_sim.policies.base import PHASES
@@ -126,7 +125,7 @@ def test_same_seed_same_rollout(envs, env_id):
     assert data_equivalence(first_a[1], first_b[1], exact=True)
     assert data_equivalence(first_a[2], first_b[2], exact=True), "randomization differs"
     assert len(steps_a) == len(steps_b)
-    for k, (sa, sb) in enumerate(zip(steps_a, steps_b)):
+    for k, (sa, sb) in enumerate(zip(steps_a, steps_b, strict=True)):
         assert_same_obs(sa[0], sb[0], f"step {k}")
         assert sa[1:4] == sb[1:4], f"step {k}: reward/terminated/truncated differ"
         assert data_equivalence(sa[4], sb[4], exact=True), f"step {k}: info differs:\n{sa[4]}\n{sb[4]}"
@@ -164,7 +163,7 @@ def test_reset_seed_ignores_global_rngs(envs, env_id):
     (fa, sa, ra, ga), (fb, sb, rb, gb) = runs
     assert_same_obs(fa[0], fb[0], "reset")
     assert data_equivalence(ra, rb, exact=True), "randomization depends on global RNG state"
-    for k, (x, y) in enumerate(zip(sa, sb)):
+    for k, (x, y) in enumerate(zip(sa, sb, strict=True)):
         assert_same_obs(x[0], y[0], f"step {k}")
     assert ga == gb
 

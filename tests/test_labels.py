@@ -5,10 +5,9 @@ one the mode aims at, with its onset after the injection started and before the 
 (for ``drop``, within 0.5 s of the grip loss); episodes without injection must succeed. A few
 seeds, physics only, robot Panda; the full 50-seed validation is ``fino-sim validate``.
 """
-import fino_sim  # noqa: F401  (selects EGL before MuJoCo loads)
-
 import pytest
 
+import fino_sim  # noqa: F401  (selects EGL before MuJoCo loads)
 from fino_sim import FailureSpec, run_episode
 from fino_sim.config import MODES, TASKS
 
