@@ -1,4 +1,4 @@
-"""Shared test set-up: the ``sim`` marker is enforced, and built envs are shared by the whole session.
+"""Shared test set-up: the ``sim`` marker is enforced.
 
 A test that compiles a MuJoCo model (building a task env does, and so does a raw MuJoCo scene)
 must carry ``@pytest.mark.sim`` (or a module ``pytestmark``), so that ``pytest -m "not sim"``,
@@ -6,6 +6,10 @@ the contributor's fast suite, never simulates. The check covers the test's own c
 fixtures set up for it, in this process; models compiled in child processes are not seen, and a
 module fixture already built for a marked test is not built again, so an unmarked test sharing it is
 caught when ``-m "not sim"`` runs it without the marked one.
+
+Built envs are shared by the whole session through ``fino_sim.rollout.make_env``'s process cache
+(``run_episode`` uses it too): a test that needs an env gets it from ``make_env`` rather than
+``gym.make``, which builds a new one.
 """
 from __future__ import annotations
 
@@ -68,14 +72,3 @@ def pytest_runtest_call(item):
     finally:
         _UNMARKED[0] = None
 
-
-@pytest.fixture(scope="session")
-def sim_env():
-    """``sim_env(task, **options)``: the task env for those options, built once for the whole session
-    (``fino_sim.rollout.make_env``'s process cache, which ``run_episode`` uses too, so a test that
-    steps an env itself and one that runs episodes share it). Closed at the end of the session."""
-    from fino_sim import rollout
-
-    yield rollout.make_env
-    for env in rollout._ENV_CACHE.values():
-        env.close()
