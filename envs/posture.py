@@ -6,7 +6,7 @@ stays close to. Driving Baxter to the ready pose from robosuite's default config
 forearm roll and an elbow at their limits (3-6 cm tracking error, measured); this module instead
 picks a collision-free posture with the wrist joints near mid-range.
 
-The search (42 least-squares starts, seconds) is a pure function of its inputs, so its result is
+The search (42 least-squares starts, about 2 CPU-seconds for Baxter) is a pure function of its inputs, so its result is
 cached: in memory per process, and on disk under ``$FINO_SIM_CACHE`` (default
 ``~/.cache/fino_sim``) ``/posture/``, keyed by everything the search reads (see
 :func:`search_key`). A cached posture is the array the search returned, bit for bit.
