@@ -5,6 +5,7 @@
 preprocessing; :mod:`fino_sim.detector.train` trains it (``fino-sim train``) and fine-tunes it
 (``fino-sim finetune``) on :class:`fino_sim.data.FailureDataset` episodes.
 """
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .model import MODALITIES, FinoNet, FinoNetConfig
 
-__all__ = ["FinoNet", "FinoNetConfig", "MODALITIES"]
+__all__ = ["FinoNet", "FinoNetConfig", "MODALITIES", "save_checkpoint", "load_checkpoint", "CheckpointError"]
