@@ -4,14 +4,8 @@ from dataclasses import replace
 
 import pytest
 import torch
-from fino_sim.detector import FinoNet, FinoNetConfig
-from fino_sim.detector.checkpoint import (
-    CheckpointError,
-    check_preprocess,
-    load_checkpoint,
-    preprocess_for,
-    save_checkpoint,
-)
+from fino_sim.detector import CheckpointError, FinoNet, FinoNetConfig, load_checkpoint, save_checkpoint
+from fino_sim.detector.checkpoint import check_preprocess, preprocess_for
 from torch import nn
 
 # 40x40 frames are the smallest that leave a 1x1 map after three unpadded blocks (40 -> 18 -> 7 -> 1)
