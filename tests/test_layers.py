@@ -10,7 +10,8 @@ package above it):
 3. ``envs``: ``fino_sim.envs`` (scene, physics checks, recorder, the task envs; they run the experts).
 4. ``episodes``: ``fino_sim.episode``, ``fino_sim.rollout`` (an env run into an Episode).
 5. ``data``: ``fino_sim.data`` (layout, writer, reader, preprocessing, stats, pictures).
-6. ``runs``: ``fino_sim.jobs``, ``fino_sim.validate``, ``fino_sim.data.generate`` (many episodes).
+6. ``runs``: ``fino_sim.jobs`` (and its Ray backend ``fino_sim.jobs_ray``), ``fino_sim.validate``,
+   ``fino_sim.data.generate`` (many episodes).
 7. ``detection``: ``fino_sim.detector``, ``fino_sim.eval`` (models and their evaluation).
 8. ``cli``: ``fino_sim.cli``.
 
@@ -45,7 +46,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("envs", ("fino_sim.envs",)),
     ("episodes", ("fino_sim.episode", "fino_sim.rollout")),
     ("data", ("fino_sim.data",)),
-    ("runs", ("fino_sim.jobs", "fino_sim.validate", "fino_sim.data.generate")),
+    ("runs", ("fino_sim.jobs", "fino_sim.jobs_ray", "fino_sim.validate", "fino_sim.data.generate")),
     ("detection", ("fino_sim.detector", "fino_sim.eval")),
     ("cli", ("fino_sim.cli",)),
 ]
