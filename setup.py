@@ -20,4 +20,7 @@ setup(
     package_dir=PACKAGE_DIR,
     packages=[name for package, folder in PACKAGE_DIR.items()
               for name in [package, *(f"{package}.{sub}" for sub in find_packages(folder))]],
+    # The pytest plugin (entry point pytest11) is a top-level module so that pytest can load it without
+    # importing fino_sim, whose import sets MUJOCO_GL.
+    py_modules=["fino_sim_pytest"],
 )

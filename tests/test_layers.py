@@ -12,7 +12,8 @@ package above it):
 5. ``data``: ``fino_sim.data`` (layout, writer, reader, preprocessing, stats, pictures).
 6. ``runs``: ``fino_sim.jobs`` (and its Ray backend ``fino_sim.jobs_ray``), ``fino_sim.validate``,
    ``fino_sim.data.generate`` (many episodes).
-7. ``detection``: ``fino_sim.detector``, ``fino_sim.eval`` (models and their evaluation).
+7. ``detection``: ``fino_sim.detector``, ``fino_sim.eval``, ``fino_sim.testing`` (models, their evaluation and
+   the detection checks for users' test suites).
 8. ``cli``: ``fino_sim.cli``.
 
 The package itself (``fino_sim/__init__.py``) is outside the layers: it only selects the headless
@@ -47,7 +48,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("episodes", ("fino_sim.episode", "fino_sim.rollout")),
     ("data", ("fino_sim.data",)),
     ("runs", ("fino_sim.jobs", "fino_sim.jobs_ray", "fino_sim.validate", "fino_sim.data.generate")),
-    ("detection", ("fino_sim.detector", "fino_sim.eval")),
+    ("detection", ("fino_sim.detector", "fino_sim.eval", "fino_sim.testing")),
     ("cli", ("fino_sim.cli",)),
 ]
 
