@@ -355,6 +355,7 @@ def assert_detects(detector, task: str, mode: str, n: int, min_recall: float,
     ``always-failure`` / ``audio-energy``. Raises :class:`DetectionAssertionError` naming every missed episode
     (and false alarm), or when no injection made an episode fail; returns the :class:`DetectionResult`.
     """
+    __tracebackhide__ = True  # pytest shows the user's call and the message, not this function's source
     min_recall = _fraction("min_recall", min_recall)
     if max_false_alarms is not None:
         max_false_alarms = _fraction("max_false_alarms", max_false_alarms)
@@ -412,6 +413,7 @@ def assert_no_false_alarms(detector, task: str, n: int, max_rate: float, *, robo
     not counted. Raises :class:`DetectionAssertionError` naming every false alarm (bag, seed, score, GIF), or
     when no episode succeeded; returns the :class:`DetectionResult`.
     """
+    __tracebackhide__ = True
     max_rate = _fraction("max_rate", max_rate)
     spec = EpisodeSet(task, None, n, 1.0, robot, size, fps, seed, False, workers)
     result = _score_all(detector, spec, threshold, cache, device)
