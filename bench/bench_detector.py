@@ -104,6 +104,7 @@ def measure_data(root: str, name: str, n: int) -> dict:
         plain = FailureDataset(root, split="all", preprocess=pre)
         cached = CachedFailureDataset(root, split="all", preprocess=pre)
     n = min(n, len(plain))
+    plain[n % len(plain)]        # warm-up: librosa's first call loads its filters and JIT caches
     # the cache's second pass is another epoch: new frames are drawn and read, the MFCCs come from the cache
     runs = (("reader", plain, 0), ("cached, first epoch", cached, 0), ("cached, next epoch", cached, 1))
     for label, ds, epoch in runs:

@@ -73,7 +73,7 @@ class TrainOptions:
     resume: bool = False
     checkpoint_every: int = 0                    # also save last.pt every N batches (0: at epoch ends only)
     progress: bool = True
-    threads: Optional[int] = None                # torch CPU threads (None: torch's default, one per core)
+    threads: Optional[int] = None                # torch CPU threads (None: the cores the loader workers leave)
     checkpoint: Optional[str] = None             # fine-tuning: the checkpoint to start from
     annotations: Optional[str] = None            # folder of <action>_annotation.txt files (the released labels)
     freeze: str = "none"                         # fine-tuning: "vision", "audio" or "none"
@@ -322,8 +322,9 @@ def _run(opts: TrainOptions, after_batch, log) -> dict:
     state_path, best_path = out / "last.pt", out / "best.pt"
     metrics_path, log_path = out / "metrics.json", out / "train_log.jsonl"
     device = _resolve_device(opts)
-    if opts.threads is not None:
-        torch.set_num_threads(opts.threads)
+    # Threads beyond the free cores cost far more than they give: on this 2-core machine, with another process
+    # busy, the small model's forward took 14 ms on 1 thread and 400-500 ms on 2 (threads waiting on each other).
+    torch.set_num_threads(opts.threads or max(1, (os.cpu_count() or 1) - opts.num_workers))
     resume = opts.resume and state_path.exists()
     if not opts.resume and (state_path.exists() or metrics_path.exists()):
         raise ValueError(f"{out} already holds a run (last.pt / metrics.json); pass --resume to continue it "

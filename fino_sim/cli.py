@@ -200,7 +200,8 @@ def _add_training_options(p: argparse.ArgumentParser, tasks_help: str) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the weights, batch order, frame draws and augmentation")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt (same options)")
     p.add_argument("--checkpoint-every", type=int, default=0, help="also save last.pt every N batches (0: epoch ends)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: one per core)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: the cores --num-workers leaves; 1 on a busy shared machine)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar; one line per epoch instead")
 
 
