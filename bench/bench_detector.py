@@ -40,6 +40,7 @@ def _sync(device):
 
 def measure(name: str, device: str, train_batch: int, train_iters: int, infer_iters: int, threads) -> dict:
     import torch
+
     from fino_sim.detector import FinoNet, FinoNetConfig
 
     if threads:
@@ -91,11 +92,10 @@ def measure_data(root: str, name: str, n: int) -> dict:
     """Items/s of FailureDataset and of CachedFailureDataset (second pass: MFCCs from the cache)."""
     import warnings
 
-    from fino_sim.detector import FinoNetConfig
-    from fino_sim.detector.checkpoint import preprocess_for
-
     from fino_sim.data import FailureDataset
     from fino_sim.data.cache import CachedFailureDataset
+    from fino_sim.detector import FinoNetConfig
+    from fino_sim.detector.checkpoint import preprocess_for
 
     pre = preprocess_for(FinoNetConfig.named(name))
     out = {}

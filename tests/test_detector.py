@@ -4,14 +4,24 @@ from dataclasses import replace
 
 import pytest
 import torch
+from torch import nn
+
 from fino_sim.detector import CheckpointError, FinoNet, FinoNetConfig, load_checkpoint, save_checkpoint
 from fino_sim.detector.checkpoint import check_preprocess, preprocess_for
-from torch import nn
 
 # 40x40 frames are the smallest that leave a 1x1 map after three unpadded blocks (40 -> 18 -> 7 -> 1)
 TINY = FinoNetConfig(name="tiny", image_size=40, vision_filters=(4, 6, 8), visual_feature="flatten",
                      n_windows=80, audio_kernel=8, audio_filters=(5, 7), audio_fc=9, fusion_width=11)
 ALL_SETS = [mods for k in (1, 2, 3) for mods in itertools.combinations(("rgb", "depth", "audio"), k)]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: on a 2-core machine shared with other work, two threads wait on each other (30x slower)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 def _inputs(cfg, b=2, seed=0, mods=("rgb", "depth", "audio")):

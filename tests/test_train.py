@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from fino_sim.detector import FinoNetConfig
-from fino_sim.detector.checkpoint import CheckpointError, load_checkpoint, preprocess_for
-from fino_sim.detector.train import TrainOptions, make_loader, run
 
 from fino_sim.data import FailureDataset
 from fino_sim.data import layout as L
 from fino_sim.data.cache import CachedFailureDataset
 from fino_sim.data.fixtures import make_real_fixture
+from fino_sim.detector import FinoNetConfig
+from fino_sim.detector.checkpoint import CheckpointError, load_checkpoint, preprocess_for
+from fino_sim.detector.train import TrainOptions, make_loader, run
 
 TINY = FinoNetConfig(name="tiny", image_size=40, vision_filters=(4, 6, 8), visual_feature="pool", n_windows=40,
                      audio_kernel=8, audio_filters=(5, 7), audio_fc=9, fusion_width=11, lr=3e-3, batch_size=4)

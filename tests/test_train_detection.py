@@ -17,9 +17,8 @@ PATIENCE = 10
 
 
 def test_small_finonet_beats_the_majority_class_on_generated_episodes(tmp_path):
-    from fino_sim.detector.train import TrainOptions, run
-
     from fino_sim.data.generate import GenerateConfig, generate
+    from fino_sim.detector.train import TrainOptions, run
 
     t0 = time.perf_counter()
     config = GenerateConfig(tasks="place,put_on", n=N_PER_TASK, out=str(tmp_path / "data"), failure_rate=0.5,
