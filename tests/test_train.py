@@ -317,12 +317,14 @@ def test_train_and_finetune_commands(data, real, tmp_path, capsys):
     from fino_sim.cli import main
     root, ann, _ = real
     assert main(["train", "--data", str(data), "--modalities", "rgb,depth,audio", "--config", "small", "--epochs", "1",
-                 "--out", str(tmp_path / "sim"), "--batch-size", "6", "--seed", "2", "--no-progress"]) == 0
+                 "--out", str(tmp_path / "sim"), "--batch-size", "6", "--seed", "2", "--threads", "1",
+                 "--no-progress"]) == 0
     res = json.loads((tmp_path / "sim" / "metrics.json").read_text())
     assert res["config"]["name"] == "small" and res["batch_size"] == 6 and res["seed"] == 2
     assert res["preprocess"]["image_size"] == FinoNetConfig.small().image_size
     assert main(["finetune", "--checkpoint", str(tmp_path / "sim" / "best.pt"), "--data", str(root), "--annotations",
-                 str(ann), "--freeze", "audio", "--epochs", "1", "--out", str(tmp_path / "ft"), "--no-progress"]) == 0
+                 str(ann), "--freeze", "audio", "--epochs", "1", "--out", str(tmp_path / "ft"), "--threads", "1",
+                 "--no-progress"]) == 0
     assert json.loads((tmp_path / "ft" / "metrics.json").read_text())["freeze"] == "audio"
     capsys.readouterr()
     assert main(["train", "--data", str(data), "--out", str(tmp_path / "x"), "--amp", "--device", "cpu"]) == 2
