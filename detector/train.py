@@ -13,7 +13,7 @@ come from ``torch.manual_seed(seed)`` (its state is saved with ``last.pt``); the
 permutation drawn from ``numpy.random.default_rng([seed, e])``; the frames and augmentation of each item come
 from the dataset's own generator (seed, epoch, bag). So a run killed at any point and resumed with ``resume``
 replays the same batches with the same RNG state and ends with the same metrics as an uninterrupted run (on
-CPU; GPU kernels are not bit-reproducible in general).
+CPU; GPU kernels are not bit-reproducible in general). Resuming a finished run returns its metrics.json as it is.
 
 The epoch reaches DataLoader workers through the sampler: each index is an ``(epoch, i)`` pair, and the worker's
 copy of the dataset calls ``set_epoch`` before loading, so persistent workers still draw new frames each epoch.
