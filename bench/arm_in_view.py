@@ -5,8 +5,8 @@
 FAILURE's arm enters the crop from one edge during the manipulation and leaves again, so the first
 and last frames (those the reference preprocessing samples from) should show the table. Covered
 pixels: depth nearer than 0.9 m (the table lies ~1.0 m below the camera; the top of push's tall box
-counts too, ~5 %) or no reading (nearer than the Xtion's 0.5 m limit); the depth noise model is off. Also: the share of frames the
-reference occluded-frame filter (mean depth <= 500 mm) would drop.
+counts too, ~5 %) or no reading (nearer than the Xtion's 0.5 m limit); the depth noise model is off.
+Also: the share of frames the reference occluded-frame filter (mean depth <= 500 mm) would drop.
 """
 from __future__ import annotations
 

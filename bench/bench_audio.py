@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 
 import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+
+# isort: split
 import mujoco
 import numpy as np
 

@@ -14,6 +14,7 @@ import time
 
 import fino_sim  # noqa: F401  (EGL before MuJoCo)
 
+# isort: split
 import mujoco
 import numpy as np
 

@@ -17,10 +17,9 @@ from __future__ import annotations
 import argparse
 import time
 
-import fino_sim  # noqa: F401  (EGL before MuJoCo)
-
 import numpy as np
 
+import fino_sim  # noqa: F401  (EGL before MuJoCo)
 from fino_sim.config import ROBOTS, TASKS
 from fino_sim.rollout import make_env
 
@@ -49,7 +48,8 @@ def run_physics(robot: str, task: str, episodes: int) -> dict:
 
 def run_render(robot: str, task: str, size: int, frames: int, mesh_fraction: float) -> dict:
     """ms per frame of the env's head camera, sampled along an episode (so the arm and objects move)."""
-    env = make_env(task, robot=robot, size=size, render=True, audio=False, depth_noise=True, mesh_fraction=mesh_fraction)
+    env = make_env(task, robot=robot, size=size, render=True, audio=False, depth_noise=True,
+                   mesh_fraction=mesh_fraction)
     env.reset(seed=0)
     cam, rng = env._camera, np.random.default_rng(0)
     noisy, clean = [], []
@@ -88,7 +88,8 @@ def main(argv=None) -> None:
     phys = {}
     if not args.skip_physics:
         print("physics only (render=False, audio=False), scripted expert, no injection")
-        print(f"{'robot':<7} {'task':<7} {'build s':>8} {'ms/step':>8} {'x realtime':>10} {'steps/ep':>9} {'s/ep':>7}  labels")
+        print(f"{'robot':<7} {'task':<7} {'build s':>8} {'ms/step':>8} {'x realtime':>10} {'steps/ep':>9} "
+              f"{'s/ep':>7}  labels")
         for robot in args.robots:
             for task in args.tasks:
                 r = run_physics(robot, task, args.episodes)
@@ -105,8 +106,8 @@ def main(argv=None) -> None:
 
     if not args.skip_render:
         print(f"\nhead camera ({args.render_task} scene), median ms per frame; RGB + z-depth from one pass")
-        print(f"{'robot':<7} {'frame':<8} {'meshes':>6} {'faces':>7} {'ms/frame':>9} {'no noise':>9} {'frames/step':>12} "
-              f"{'render share':>13}")
+        print(f"{'robot':<7} {'frame':<8} {'meshes':>6} {'faces':>7} {'ms/frame':>9} {'no noise':>9} "
+              f"{'frames/step':>12} {'render share':>13}")
         for robot in args.robots:
             base = phys.get((robot, args.render_task))
             per_step = args.fps * make_env(args.render_task, robot=robot, render=False, audio=False).dt
@@ -115,9 +116,10 @@ def main(argv=None) -> None:
                 for mf in args.mesh_fractions:
                     r = run_render(robot, args.render_task, size, args.frames, mf)
                     ms[mf] = r["ms_frame"]
-                    share = "" if base is None else f"{r['ms_frame'] * per_step / (base + r['ms_frame'] * per_step):12.0%}"
-                    print(f"{robot:<7} {r['size']:<8} {mf:6g} {r['faces']:7d} {r['ms_frame']:9.1f} {r['ms_frame_clean']:9.1f} "
-                          f"{per_step:12.2f} {share:>13}", flush=True)
+                    render_ms = r["ms_frame"] * per_step
+                    share = "" if base is None else f"{render_ms / (base + render_ms):12.0%}"
+                    print(f"{robot:<7} {r['size']:<8} {mf:6g} {r['faces']:7d} {r['ms_frame']:9.1f} "
+                          f"{r['ms_frame_clean']:9.1f} {per_step:12.2f} {share:>13}", flush=True)
                 if len(ms) > 1:
                     lo, hi = min(ms), max(ms)
                     print(f"{robot:<7} {f'{size}':<8} ms/frame ratio meshes {hi:g}/{lo:g}: {ms[hi] / ms[lo]:.2f}")

@@ -23,10 +23,12 @@ def fake_episode(task, seed, failure=None, robot="Baxter", size=32, fps=10.0, re
     base = np.stack([(xx * 7 + seed) % 256, (yy * 5) % 256, np.full_like(xx, seed % 200)], -1)
     rgb = np.stack([(base + 9 * i) % 256 for i in range(t)]).astype(np.uint8)
     rgb[:, : size // 4, : size // 4] = rng.integers(0, 256, (t, size // 4, size // 4, 3), dtype=np.uint8)
-    depth = (600 + 10 * yy[None] + 3 * np.arange(t)[:, None, None] + rng.integers(0, 5, (t, size, size))).astype(np.uint16)
+    depth = (600 + 10 * yy[None] + 3 * np.arange(t)[:, None, None]
+             + rng.integers(0, 5, (t, size, size))).astype(np.uint16)
     depth[:, 0, 0] = 0                      # a pixel without a depth reading
     stamps = np.arange(t, dtype=np.float64) / fps
-    audio = (0.3 * np.sin(np.arange(16000) * (0.01 + (seed % 13) * 1e-3)) + 0.01 * rng.standard_normal(16000)).astype(np.float32)
+    audio = (0.3 * np.sin(np.arange(16000) * (0.01 + (seed % 13) * 1e-3))
+             + 0.01 * rng.standard_normal(16000)).astype(np.float32)
     failed = failure is not None and failure.severity >= 0.4
     invalid = (seed + (failure is None)) % 7 == 0
     n_steps = 20
@@ -40,11 +42,13 @@ def fake_episode(task, seed, failure=None, robot="Baxter", size=32, fps=10.0, re
         onset=round(0.5 + 0.04 * (seed % 5), 4) if failed else None,
         near_miss=failure is not None and not failed, invalid=invalid,
         config={"robot": robot, "size": size, "fps": fps},
-        injection=None if failure is None else {**failure.to_dict(), "magnitude": failure.magnitude(task), "start": 0.4},
+        injection=(None if failure is None
+                   else {**failure.to_dict(), "magnitude": failure.magnitude(task), "start": 0.4}),
         randomization={"object_x": round(float(rng.uniform(-0.05, 0.05)), 6)},
         invalid_reason="fake runaway body" if invalid else None, duration=1.0,
         arm_rgb=rgb[:, ::-1].copy() if arm_camera else None, audio=audio,
-        audio_events=[{"time": 0.55, "kind": "impact", "body1": "pick", "body2": "table", "impulse": 0.04}] if failed else [],
+        audio_events=([{"time": 0.55, "kind": "impact", "body1": "pick", "body2": "table", "impulse": 0.04}]
+                      if failed else []),
     )
 
 

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+
+# isort: split
 import librosa
 import mujoco
 import numpy as np

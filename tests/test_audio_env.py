@@ -14,7 +14,8 @@ OPTS = dict(robot="Panda", render=False)
 def drop_pairs():
     # seeds 1 and 2: seed 0 is the one drop of 20 that stands only 9.2 dB above its twin (the bar is
     # 80 % of 20 seeds at >= 10 dB; bench/check_audio.py measures the rate)
-    return [(run_episode("place", s, FailureSpec("drop", 1.0), **OPTS), run_episode("place", s, None, **OPTS)) for s in (1, 2)]
+    return [(run_episode("place", s, FailureSpec("drop", 1.0), **OPTS), run_episode("place", s, None, **OPTS))
+            for s in (1, 2)]
 
 
 def test_audio_fields(drop_pairs):

@@ -4,14 +4,15 @@ from __future__ import annotations
 import dataclasses
 
 import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+
+# isort: split
 import mujoco
 import numpy as np
 import pytest
+from test_audio import box_scene, robot_log
 
 from fino_sim.sensors.audio import AudioConfig, AudioStream, RobotSoundLog, synthesize
 from fino_sim.sensors.contacts import ContactLog, ContactLogger
-
-from test_audio import box_scene, robot_log
 
 FS = 16000
 
@@ -102,7 +103,7 @@ def test_advance_reads_no_entry_at_or_after_t_end(episode):
     t_ends = irregular(duration, 1)
     full, (a_full, e_full, _) = stream(log, robot, t_ends, 2)
     cut, (a_cut, e_cut, _) = stream(log, robot, t_ends, 2, truncate=True)
-    assert all(np.array_equal(x, y) for x, y in zip(full, cut))
+    assert all(np.array_equal(x, y) for x, y in zip(full, cut, strict=True))
     assert np.array_equal(a_full, a_cut) and e_full == e_cut
 
 
@@ -138,7 +139,8 @@ def test_finish_renders_the_last_block_and_same_seed_same_samples(episode):
     s = AudioStream(np.random.default_rng(9))
     first = [s.advance(log, robot, t) for t in (0.5, 1.0, 1.0, 2.3)]
     a2, e2, _ = s.finish(duration)  # renders [2.3 s, duration) from the logs given last
-    assert np.array_equal(a2[:len(audio)], audio) and np.array_equal(np.concatenate(first), audio[:sum(map(len, first))])
+    assert np.array_equal(a2[:len(audio)], audio)
+    assert np.array_equal(np.concatenate(first), audio[:sum(map(len, first))])
     assert np.array_equal(a2, synthesize(log, robot, duration, np.random.default_rng(9))[0])
     assert np.isfinite(a2).all() and np.abs(a2).max() <= 1.0
     other = synthesize(log, robot, duration, np.random.default_rng(10))[0]

@@ -3,6 +3,7 @@ import json
 
 import fino_sim  # noqa: F401  (selects EGL before MuJoCo loads)
 
+# isort: split
 import mujoco
 import numpy as np
 import pytest
@@ -10,7 +11,15 @@ import pytest
 from fino_sim.config import CROP_BOX
 from fino_sim.envs.meshes import decimate_visual_meshes
 from fino_sim.sensors.camera import (
-    VISUAL_GEOMGROUP, XTION, DepthNoise, Intrinsics, RGBDCamera, jitter_camera, make_fast, pixel_rays, ray_zdepth,
+    VISUAL_GEOMGROUP,
+    XTION,
+    DepthNoise,
+    Intrinsics,
+    RGBDCamera,
+    jitter_camera,
+    make_fast,
+    pixel_rays,
+    ray_zdepth,
     restore_camera,
 )
 
@@ -332,7 +341,7 @@ def test_decimated_visual_mesh_has_no_holes(tmp_path, method):
     rows, cols = np.mgrid[0:224:2, 0:224:2]
     ball_id = mujoco.mj_name2id(m1, mujoco.mjtObj.mjOBJ_GEOM, "ball")
     on_ball = np.array([_hit_geom(m1, data, p) == ball_id
-                        for p in zip(rows.ravel(), cols.ravel())]).reshape(rows.shape)
+                        for p in zip(rows.ravel(), cols.ravel(), strict=True)]).reshape(rows.shape)
     interior = on_ball
     for _ in range(3):
         interior = _erode(interior)

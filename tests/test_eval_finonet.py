@@ -107,7 +107,6 @@ def test_checkpoint_through_the_bench(gen_root, checkpoint, tmp_path):
 def test_checkpoint_without_audio_needs_none(gen_root, tmp_path):
     from fino_sim.detector import FinoNet, FinoNetConfig
     from fino_sim.detector.checkpoint import preprocess_for, save_checkpoint
-
     from fino_sim.eval import load_detector
 
     cfg = FinoNetConfig.small()

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import copy
 
-import fino_sim.envs.posture as P
+import fino_sim.envs.posture as P  # first: importing fino_sim sets MUJOCO_GL before mujoco loads
+
+# isort: split
 import mujoco
 import numpy as np
 import pytest

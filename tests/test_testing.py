@@ -315,7 +315,6 @@ def test_a_changed_version_regenerates_and_a_second_run_does_not(sim_cache, epis
 def test_a_trained_small_fino_net_through_assert_detects(sim_cache, tmp_path):
     """A small FINO-Net trained for 2 epochs on the place drops and their clean twins (6 + 6 episodes)."""
     from fino_sim.detector.train import TrainOptions, run
-
     from fino_sim.eval import FinoNetDetector
 
     kw = dict(cache=sim_cache, **SIM)
