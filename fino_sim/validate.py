@@ -15,7 +15,7 @@ from collections import Counter
 from typing import Iterable, Optional, Sequence, Union
 
 from ._logging import quiet_robosuite_logs
-from .config import MODES, ROBOTS, TASKS, check_choice, check_task
+from .config import DEFAULT_ROBOT, MODES, ROBOTS, TASKS, check_choice, check_task
 from .jobs import Backend, LocalBackend, RecordLog, run_jobs
 from .jobs import default_workers as default_workers  # the CLI's default --workers
 
@@ -173,7 +173,7 @@ def summarize(task: str, mode: Optional[str], severity: Optional[float], results
     }
 
 
-def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = "Baxter",
+def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = DEFAULT_ROBOT,
              severities: Union[str, Sequence[float]] = (1.0, 0.5), workers: int = 1, progress: bool = True,
              log: Optional[str] = None, backend: Optional[Backend] = None) -> list[dict]:
     """Run the validation episodes and return one row per (task, mode or "none", severity).

@@ -20,7 +20,7 @@ from typing import Callable, Optional, Sequence, Union
 
 import numpy as np
 
-from ..config import MODES, ROBOTS, TASKS, SensorConfig, check_choice, check_mode, check_task
+from ..config import DEFAULT_ROBOT, MODES, ROBOTS, TASKS, SensorConfig, check_choice, check_mode, check_task
 from ..failures import FailureSpec
 from ..jobs import Backend, LocalBackend, default_workers, progress_bar
 from . import layout, writer
@@ -69,7 +69,7 @@ class GenerateConfig:
     severity: Union[str, Sequence[float]] = "0.3:1.0"
     seed: int = 0
     workers: Optional[int] = None                         # None: os.cpu_count()
-    robot: str = "Baxter"
+    robot: str = DEFAULT_ROBOT
     size: int = 224
     fps: float = 10.0
     arm_camera: bool = False
