@@ -15,7 +15,8 @@ Fixtures:
 
 Option ``--fino-cache DIR`` (or the ini value ``fino_cache``) sets that folder; it is the same as
 ``FINO_SIM_CACHE=DIR`` for the session (the variable is set while the session runs, so ``assert_detects``
-called directly in a test uses it too). Default: ``$FINO_SIM_CACHE``, else ``~/.cache/fino-sim``.
+called directly in a test uses it too). Default: :func:`fino_sim.config.cache_root` (``$FINO_SIM_CACHE``, else
+``$XDG_CACHE_HOME/fino-sim``, else ``~/.cache/fino-sim``).
 
 The plugin is a top-level module, not part of the ``fino_sim`` package: pytest imports every ``pytest11``
 plugin at start-up, and importing ``fino_sim`` selects the headless render backend (``MUJOCO_GL``) and
@@ -28,7 +29,7 @@ import os
 
 import pytest
 
-CACHE_ENV = "FINO_SIM_CACHE"  # the variable fino_sim.eval.cache.cache_root reads
+CACHE_ENV = "FINO_SIM_CACHE"  # the variable fino_sim.config.cache_root reads (not imported: see above)
 #: The cache variable's value before the session set it (None: it was unset); absent when --fino-cache is not given.
 _SAVED = pytest.StashKey[object]()
 
@@ -37,7 +38,7 @@ def pytest_addoption(parser):
     group = parser.getgroup("fino_sim", "fino-sim generated episodes")
     group.addoption("--fino-cache", action="store", dest="fino_cache", default=None, metavar="DIR",
                     help=f"cache folder of fino-sim's generated episodes (sets ${CACHE_ENV} for the session; "
-                         f"default ${CACHE_ENV}, else ~/.cache/fino-sim)")
+                         f"default ${CACHE_ENV}, else $XDG_CACHE_HOME/fino-sim, else ~/.cache/fino-sim)")
     parser.addini("fino_cache", "cache folder of fino-sim's generated episodes (like --fino-cache)", default="")
 
 
@@ -59,8 +60,8 @@ def pytest_unconfigure(config):
 
 @pytest.fixture(scope="session")
 def fino_cache():
-    """The folder of fino-sim's cache: ``--fino-cache``, else ``$FINO_SIM_CACHE``, else ``~/.cache/fino-sim``."""
-    from fino_sim.eval.cache import cache_root
+    """The folder of fino-sim's cache: ``--fino-cache``, else :func:`fino_sim.config.cache_root`."""
+    from fino_sim.config import cache_root
 
     return cache_root()
 

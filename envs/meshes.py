@@ -16,6 +16,8 @@ import xml.etree.ElementTree as ET
 import mujoco
 import numpy as np
 
+from fino_sim.config import cache_root
+
 #: Part of each cached OBJ file's key: raise it when the simplification's output changes, so that
 #: files written by older code are not reused.
 _DECIMATE_VERSION = 3
@@ -24,7 +26,7 @@ _DECIMATE_VERSION = 3
 def decimate_visual_meshes(xml: str, fraction: float = 0.1, *, min_faces: int = 2000,
                            cache_dir: str | None = None, method: str = "auto") -> str:
     """Return ``xml`` with its large visual-only meshes replaced by decimated copies (OBJ files in
-    ``cache_dir``, default ``$FINO_SIM_CACHE`` or ``~/.cache/fino_sim``, ``meshes/``).
+    ``meshes/`` of ``cache_dir``, default :func:`fino_sim.config.cache_root`).
 
     A mesh is decimated only if every geom using it has contype = conaffinity = 0 (no physics),
     no textured material, and it has at least ``min_faces`` faces; it is reduced to about
@@ -41,8 +43,7 @@ def decimate_visual_meshes(xml: str, fraction: float = 0.1, *, min_faces: int = 
     model = mujoco.MjModel.from_xml_string(xml)
     root = ET.fromstring(xml)
     elements = {el.get("name"): el for el in root.iter("mesh") if el.get("name") and el.get("file")}
-    cache = os.path.join(cache_dir or os.environ.get("FINO_SIM_CACHE", os.path.expanduser("~/.cache/fino_sim")),
-                         "meshes")
+    cache = os.path.join(cache_dir or cache_root(), "meshes")
     os.makedirs(cache, exist_ok=True)
     changed = False
     for mesh_id in _visual_only_meshes(model, min_faces):

@@ -7,8 +7,8 @@ forearm roll and an elbow at their limits (3-6 cm tracking error, measured); thi
 picks a collision-free posture with the wrist joints near mid-range.
 
 The search (42 least-squares starts, about 2 CPU-seconds for Baxter) is a pure function of its inputs, so its result is
-cached: in memory per process, and on disk under ``$FINO_SIM_CACHE`` (default
-``~/.cache/fino_sim``) ``/posture/``, keyed by everything the search reads (see
+cached: in memory per process, and on disk in ``posture/`` of fino-sim's cache folder
+(:func:`fino_sim.config.cache_root`), keyed by everything the search reads (see
 :func:`search_key`). A cached posture is the array the search returned, bit for bit.
 """
 from __future__ import annotations
@@ -24,6 +24,8 @@ import mujoco
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
+
+from fino_sim.config import cache_root
 
 #: Joint-limit margin (rad) kept by the solution.
 MARGIN = 0.15
@@ -79,8 +81,8 @@ def clear_memory_cache() -> None:
 
 
 def cache_dir() -> Path:
-    """Folder of the stored postures: ``$FINO_SIM_CACHE/posture`` (default ``~/.cache/fino_sim/posture``)."""
-    return Path(os.environ.get("FINO_SIM_CACHE", os.path.expanduser("~/.cache/fino_sim"))) / "posture"
+    """Folder of the stored postures: ``posture/`` in :func:`fino_sim.config.cache_root`."""
+    return cache_root() / "posture"
 
 
 def search_key(m, qpos, qpos_idx, site: int, pos, rot: Rotation, ref, robot_bodies, n_wrist: int = 3) -> str:

@@ -1,7 +1,9 @@
-"""Names shared by every stage: tasks, failure modes, robots, and the sensor defaults."""
+"""Names shared by every stage: tasks, failure modes, robots, the sensor defaults and the cache folder."""
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 from .tasks import FAILURE_TYPES as FAILURE_TYPES  # every failure type a detector can report
 from .tasks import REGISTRY
@@ -19,6 +21,24 @@ DEFAULT_ROBOT = "Baxter"
 
 #: FAILURE's crop box (left, top, right, bottom) of the 640x480 head frame.
 CROP_BOX = (220, 160, 444, 384)
+
+#: The environment variable that names fino-sim's cache folder.
+CACHE_ENV = "FINO_SIM_CACHE"
+
+
+def cache_root() -> Path:
+    """The folder of every cache fino-sim keeps on disk: ``$FINO_SIM_CACHE``, else ``$XDG_CACHE_HOME/fino-sim``,
+    else ``~/.cache/fino-sim``; an empty variable counts as unset.
+
+    Each cache has its own subfolder: ``posture/`` (Baxter's ready postures), ``meshes/`` (decimated visual
+    meshes) and ``datasets/`` (generated datasets of ``fino-sim eval --generate`` and ``fino_sim.testing``).
+    Read on every call, so a variable set while the process runs (pytest's ``--fino-cache``) takes effect.
+    """
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "fino-sim"
 
 
 def check_choice(kind: str, value, choices) -> None:

@@ -7,13 +7,14 @@
     def test_my_detector_sees_drops(my_detector):
         assert_detects(my_detector, task="place", mode="drop", n=8, min_recall=0.8, size=64)
 
-The episodes are generated headless at low resolution by :func:`fino_sim.data.generate.generate` and cached
-on disk by :func:`fino_sim.eval.cache.dataset_for` (``$FINO_SIM_CACHE``, else ``~/.cache/fino-sim``), in a
-folder keyed by the generation options and the fino-sim version, so a repeated run generates nothing. The
-detector is anything :func:`fino_sim.eval.load_detector` takes (an object with ``predict(obs)``, a
-FINO-Net checkpoint path, ``module:attr`` or a reference detector's name) and is scored by the bench's
-:func:`fino_sim.eval.score_episode`. The pytest plugin (module ``fino_sim_pytest``) hands the same episodes
-to tests through the ``fino_episodes`` fixture.
+The episodes are generated headless at low resolution by :func:`fino_sim.data.generate.generate` and cached on
+disk by :func:`fino_sim.eval.cache.dataset_for` (in :func:`fino_sim.config.cache_root`: ``$FINO_SIM_CACHE``,
+else ``$XDG_CACHE_HOME/fino-sim``, else ``~/.cache/fino-sim``), in a folder keyed by the generation options
+and the fino-sim version, so a repeated run generates nothing. The detector is anything
+:func:`fino_sim.eval.load_detector` takes (an object with ``predict(obs)``, a FINO-Net checkpoint path,
+``module:attr`` or a reference detector's name) and is scored by the bench's
+:func:`fino_sim.eval.score_episode`. The pytest plugin (module ``fino_sim_pytest``) hands the same episodes to
+tests through the ``fino_episodes`` fixture.
 """
 
 _NAMES = {

@@ -126,7 +126,7 @@ def _is_complete(folder: Path, config) -> bool:
 
 
 def _root(cache) -> Path:
-    from ..eval.cache import cache_root
+    from ..config import cache_root
 
     return Path(cache).expanduser() if cache is not None else cache_root()
 
