@@ -84,8 +84,8 @@ def cmd_generate(args) -> int:
 
     example:
       fino-sim generate --task all --n 2 --robot Panda --out data/sim
-      fino-sim generate --task pour --n 500 --out data/sim --failure-rate 0.6 --modes spill,drop --severity 0.3:1.0 --workers 2
-      fino-sim generate --task all --n 10000 --out /shared/sim --backend ray --address 10.0.0.5:6379   # a Ray cluster
+      fino-sim generate --task pour --n 500 --out data/sim --failure-rate 0.6 --modes spill,drop --workers 2
+      fino-sim generate --task all --n 10000 --out /shared/sim --backend ray --address HEAD_IP:6379   # Ray cluster
     """
     from .data import generate as gen
 
@@ -325,7 +325,7 @@ def _generate_defaults() -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
-    from .config import ROBOTS, TASKS
+    from .config import DEFAULT_ROBOT, ROBOTS, TASKS
     parser = argparse.ArgumentParser(
         prog=PROG, formatter_class=_Formatter,
         description="Simulated manipulation failures (RGB-D + contact audio) in the FAILURE dataset layout.",
@@ -338,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _add_verb(sub, "validate", cmd_validate, "check that clean runs succeed and injections fail (physics only)")
     p.add_argument("--task", default="all", help=tasks_help)
     p.add_argument("--seeds", type=int, default=50, help="episodes per (task, mode, severity): seeds 0..SEEDS-1")
-    p.add_argument("--robot", default="Baxter", help=f"robot ({', '.join(ROBOTS)})")
+    p.add_argument("--robot", default=DEFAULT_ROBOT, help=f"robot ({', '.join(ROBOTS)})")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: number of cores)")
     p.add_argument("--severities", default="1.0,0.5", help="comma list of severities in [0, 1]")
     p.add_argument("--log", default=None, help="JSON-lines file of per-episode outcomes, appended as they finish; "
@@ -351,16 +351,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default=d["tasks"], help=tasks_help)
     p.add_argument("--n", type=int, default=d["n"], help="episodes per task (twins come on top)")
     p.add_argument("--out", default=d["out"], help="dataset folder (created; an existing one is resumed)")
-    p.add_argument("--failure-rate", type=float, default=d["failure_rate"], help="share of episodes with an injected failure")
-    p.add_argument("--modes", default=d["modes"], help="comma list of failure modes to inject (default: every mode of each task)")
+    p.add_argument("--failure-rate", type=float, default=d["failure_rate"],
+                   help="share of episodes with an injected failure")
+    p.add_argument("--modes", default=d["modes"],
+                   help="comma list of failure modes to inject (default: every mode of each task)")
     p.add_argument("--severity", default=d["severity"], help="severity range 'lo:hi' (uniform) or one value")
-    p.add_argument("--seed", type=int, default=d["seed"], help="dataset seed; episode seeds derive from it and the index")
+    p.add_argument("--seed", type=int, default=d["seed"],
+                   help="dataset seed; episode seeds derive from it and the index")
     p.add_argument("--workers", type=int, default=d["workers"], help="worker processes (default: number of cores)")
     p.add_argument("--robot", default=d["robot"], help=f"robot ({', '.join(ROBOTS)})")
     p.add_argument("--size", type=int, default=d["size"], help="224 = FAILURE's 224x224 crop, 640 = full 640x480 frame")
     p.add_argument("--fps", type=float, default=d["fps"], help="camera frames per second")
     p.add_argument("--arm-camera", action="store_true", help="also record the arm (wrist) camera into arm_imgs/")
-    p.add_argument("--twins", action="store_true", help="also write each injected episode's same-seed twin without injection")
+    p.add_argument("--twins", action="store_true",
+                   help="also write each injected episode's same-seed twin without injection")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_backend_options(p)
 
@@ -412,7 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the reference split to evaluate")
     p.add_argument("--annotations", default=None, help="folder of released <action>_annotation.txt files (real data)")
     p.add_argument("--cache", default=None,
-                   help="cache folder for --generate (default $FINO_SIM_CACHE or ~/.cache/fino-sim)")
+                   help="cache folder for --generate (default: $FINO_SIM_CACHE, else $XDG_CACHE_HOME/fino-sim, "
+                        "else ~/.cache/fino-sim)")
     p.add_argument("--no-references", action="store_true", help="do not score the reference detectors beside it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
