@@ -1,7 +1,9 @@
 """The reference detectors' expected behaviour (fino_sim.eval.reference.EXPECTED) on generated episodes.
 
 Two tiny Panda datasets, generated headless at 32x32 and 5 fps (the audio is what matters here): place
-drops and push mislocalizations with their clean twins, all at severity 1.0.
+drops and push mislocalizations with their clean twins, all at severity 1.0. They are the episodes that
+tests/test_testing.py checks the reference detectors on, in the session's episode cache (tests/conftest.py
+runs this module after that one, so they are read, not generated again, in a full run).
 """
 from __future__ import annotations
 
@@ -18,19 +20,18 @@ N = 6
 _OPS = {">=": operator.ge, "<=": operator.le}
 
 
-def _generate(root, task, mode, twins):
-    from fino_sim.data.generate import GenerateConfig, generate
+def _generate(cache, task, mode):
+    from fino_sim.testing import EpisodeSet, cached_dataset
 
-    generate(GenerateConfig(tasks=task, n=N, failure_rate=1.0, modes=mode, severity="1.0", seed=0, workers=1,
-                            robot="Panda", size=32, fps=5, twins=twins, out=str(root)), progress=False)
-    return root
+    folder, _ = cached_dataset(EpisodeSet(task, mode, N, severity=1.0, robot="Panda", size=32, fps=5, seed=0,
+                                          twins=True, workers=1), cache)
+    return folder
 
 
 @pytest.fixture(scope="module")
-def datasets(tmp_path_factory):
-    base = tmp_path_factory.mktemp("evalsim")
-    return {"place": _generate(base / "place", "place", "drop", twins=False),
-            "push": _generate(base / "push", "push", "mislocalize", twins=True)}
+def datasets(shared_episode_cache):
+    return {"place": _generate(shared_episode_cache, "place", "drop"),
+            "push": _generate(shared_episode_cache, "push", "mislocalize")}
 
 
 def _measure(report: dict, mode, metric: str) -> float:

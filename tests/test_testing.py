@@ -240,8 +240,10 @@ def test_a_session_without_the_fixtures_imports_neither_fino_sim_nor_mujoco(tmp_
 
 
 @pytest.fixture(scope="module")
-def sim_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("fino-cache")
+def sim_cache(shared_episode_cache):
+    """The session's episode cache: tests/test_eval_sim.py reads the place drops and push mislocalizations
+    (with their twins) made here; it runs after this module (tests/conftest.py), so the caches start cold here."""
+    return shared_episode_cache
 
 
 @pytest.fixture
@@ -285,9 +287,9 @@ def test_reference_detectors_on_generated_episodes(sim_cache, episode_calls):
     assert drops.generated == 0 and len(episode_calls) == made       # the same episodes: none regenerated
     assert drops.recall >= 0.8 and drops.false_alarm_rate <= 0.5
     with pytest.raises(DetectionAssertionError) as err:
-        assert_detects("audio-energy", "push", "mislocalize", 6, 0.8, **kw)
-    push, message = err.value.result, str(err.value)
-    assert len(episode_calls) >= made + 6 and push.generated == 6 and push.failures and push.recall < 0.8
+        assert_detects("audio-energy", "push", "mislocalize", 6, 0.8, max_false_alarms=1.0, **kw)
+    push, message = err.value.result, str(err.value)                 # 6 pushes and their twins, made now
+    assert len(episode_calls) >= made + 12 and push.generated == 12 and push.failures and push.recall < 0.8
     assert f"audio-energy detected {len(push.failures) - len(push.missed)} of {len(push.failures)} " \
            f"push/mislocalize failures: recall {push.recall:.2f} < min_recall 0.80" in message
     for e in push.missed:
