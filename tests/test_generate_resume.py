@@ -61,6 +61,16 @@ def _wait_gone(pids: list[int], limit_s: float = 20.0) -> list[int]:
     return [p for p in pids if _alive(p)]
 
 
+def _sigint_as_in_a_terminal() -> None:
+    """In the child before exec: SIGINT back to its default action, as for a command typed at a terminal.
+
+    A shell without job control starts a background command (``pytest ... &`` in a script, a CI step run
+    with ``&``) with SIGINT ignored, and a child inherits that; Python then installs no KeyboardInterrupt
+    handler, so a Ctrl-C test would see the run finish with status 0 whatever the code under test does.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _n_complete(root: Path) -> int:
     return len(list((root / layout.META_DIR).glob(f"*/*{layout.META_EXT}")))
 
@@ -125,7 +135,7 @@ def test_ctrl_c_says_how_to_resume_and_the_resumed_run_equals_an_uninterrupted_o
             "--seed", str(CONFIG["seed"]), "--twins", "--failure-rate", str(CONFIG["failure_rate"]), "--workers", "2",
             "--no-progress", "--out", str(root)]
     proc = subprocess.Popen([sys.executable, "-c", _CLI, *argv], env=_env(), cwd=TESTS, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_as_in_a_terminal)
     while _n_complete(root) < 3:
         if proc.poll() is not None:
             pytest.fail(f"generate ended before it could be interrupted (rc {proc.returncode}): "
@@ -134,7 +144,7 @@ def test_ctrl_c_says_how_to_resume_and_the_resumed_run_equals_an_uninterrupted_o
     kids = _children(proc.pid)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert proc.returncode == EXIT_INTERRUPTED, err[-2000:]
+    assert proc.returncode == EXIT_INTERRUPTED, f"{_n_complete(root)} complete; stdout {out[-500:]!r}; {err[-2000:]}"
     assert "interrupted; re-run the same command to resume" in err and "Traceback" not in err
     assert not _wait_gone(kids), "worker processes outlived the interrupted run"
     done = assert_dataset_readable(root)

@@ -243,6 +243,49 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
+def _sigint_as_in_a_terminal() -> None:
+    """In the child before exec: SIGINT back to its default action, as for a command typed at a terminal.
+
+    A shell without job control starts a background command (``pytest ... &``) with SIGINT ignored and
+    a child inherits that: Python then installs no KeyboardInterrupt handler and a Ctrl-C is not seen.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+_INTERRUPTED = ("import sys, test_jobs; from fino_sim.jobs import LocalBackend\n"
+                "try:\n"
+                "    print('start', flush=True)\n"
+                "    LocalBackend(2).run(range(200), test_jobs.sleepy_pid, lambda i, pid: print(pid, flush=True))\n"
+                "except KeyboardInterrupt:\n"
+                "    print('interrupted', flush=True); sys.exit(130)\n")
+
+
+@pytest.mark.parametrize("after, wait_s", [(0, 0.0), (0, 0.15), (1, 0.0), (3, 0.1)])
+def test_ctrl_c_in_a_separate_process_is_never_lost(after, wait_s):
+    """SIGINT to the caller ``wait_s`` after its ``after``-th result: while the pool starts (0 results:
+    workers being spawned, the first jobs sent) or between results. ``run`` raises KeyboardInterrupt each
+    time, and no worker is left."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED], env=env, cwd=TESTS, stdout=subprocess.PIPE,
+                            text=True, preexec_fn=_sigint_as_in_a_terminal)
+    try:
+        lines = [proc.stdout.readline() for _ in range(1 + after)]
+        assert lines[0] == "start\n", lines
+        time.sleep(wait_s)
+        kids = _children(proc.pid)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and out.endswith("interrupted\n"), (proc.returncode, out[-300:])
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(_alive(p) for p in kids):
+        time.sleep(0.05)
+    assert not [p for p in kids if _alive(p)], "worker processes outlived the interrupted run"
+
+
 def test_workers_die_with_a_killed_parent():
     script = ("import sys; from fino_sim.jobs import LocalBackend; import test_jobs; "
               "LocalBackend(2).run(list(range(200)), test_jobs.sleepy_pid, lambda i, pid: print(pid, flush=True))")
