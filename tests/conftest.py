@@ -18,9 +18,16 @@ counted (``tests/test_testing.py`` asserts its own cold generation) instead of m
 """
 from __future__ import annotations
 
-import pytest
+import os
 
-import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads: MuJoCo picks its GL backend on import)
+# One math thread per process: pytest runs one test at a time, and torch's default of one thread per core
+# lost 30x to thread contention here whenever a MuJoCo or worker process shared the two cores. Set before
+# numpy and torch load, which read it once.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
+
+import fino_sim  # noqa: F401, E402  (sets MUJOCO_GL before mujoco loads: MuJoCo picks its GL backend on import)
 
 #: Node id of the running test (setup and call phases) when it is not marked ``sim``, else None.
 _UNMARKED: list[str | None] = [None]
