@@ -23,6 +23,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
+from ..data.writer import dumps
 from .faults import FAULTS, FaultConfig, apply_fault, parse_faults
 from .online import detection_delay, fractions, observed_times
 from .protocol import DetectorError, check_score, detector_name, has_partial, load_detector
@@ -564,7 +565,7 @@ def evaluate(
         "episodes": episodes,
     }
     report["timing"] = {"wall_s": time.perf_counter() - t_start}
-    return json.loads(json.dumps(report, default=_jsonable, allow_nan=False))
+    return json.loads(dumps(report))
 
 
 def _counts(episodes: list[dict], failed: list[dict]) -> dict:
@@ -579,11 +580,3 @@ def _counts(episodes: list[dict], failed: list[dict]) -> dict:
     return {"scored": len(episodes), "failed": len(failed), "per_task": per, "total": total, "clean_twins": twins}
 
 
-def _jsonable(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"cannot store {type(obj).__name__} in the report")

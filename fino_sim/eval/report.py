@@ -7,19 +7,13 @@ beside the reference detectors and the majority class, the weakest spots), then 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Optional
 
+from ..data.writer import atomic_write_text
 from .plots import PLOTS, write_plots
 
 __all__ = ["write_report", "markdown", "first_screen"]
-
-
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def _f(v, digits: int = 2) -> str:
@@ -337,8 +331,8 @@ def write_report(report: dict, out, plots: bool = True) -> dict[str, Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     drawn = write_plots(report, out) if plots else None
-    _atomic(out / "report.json", json.dumps(report, indent=1, allow_nan=False) + "\n")
-    _atomic(out / "report.md", markdown(report, drawn))
+    atomic_write_text(out / "report.json", json.dumps(report, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(out / "report.md", markdown(report, drawn))
     written = {"json": out / "report.json", "md": out / "report.md"}
     for name, p in (drawn or {}).items():
         if p is not None:
