@@ -24,6 +24,7 @@ import functools
 import json
 import os
 import pickle
+import time
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Hashable, Iterable, Optional, Protocol, Sequence
@@ -178,6 +179,20 @@ def _start_worker(parent_pid: int, initializer: Optional[Callable[[], None]]) ->
         initializer()
 
 
+def _join_thread(thread, timeout: float) -> None:
+    """``thread.join(timeout)``, also for a thread whose start a KeyboardInterrupt cut short: it was created
+    but not yet marked started, and ``join`` refuses such a thread until it is."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            thread.join(max(0.0, deadline - time.monotonic()))
+            return
+        except RuntimeError:
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(0.01)
+
+
 def _stop(pool) -> None:
     """Drop the pending jobs and end the workers now (their unfinished results would be discarded anyway).
 
@@ -191,7 +206,7 @@ def _stop(pool) -> None:
         if p.is_alive():
             p.terminate()
     if manager is not None:
-        manager.join(_STOP_GRACE_S)
+        _join_thread(manager, _STOP_GRACE_S)
     for p in procs:
         p.join(_STOP_GRACE_S)
         if p.is_alive():   # pragma: no cover - a worker stuck in native code that ignores SIGTERM

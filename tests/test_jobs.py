@@ -303,3 +303,23 @@ def test_workers_die_with_a_killed_parent():
     while time.monotonic() < deadline and any(_alive(p) for p in kids):
         time.sleep(0.05)
     assert not [p for p in kids if _alive(p)], "worker processes outlived their killed parent"
+
+
+def test_stop_joins_a_manager_thread_whose_start_was_interrupted():
+    """A Ctrl-C inside ``pool.submit`` can leave the pool's manager thread created but not marked started;
+    ``Thread.join`` raises RuntimeError on it, which would replace the KeyboardInterrupt. ``_join_thread``
+    waits for it instead and gives up after its timeout."""
+    import threading
+
+    from fino_sim.jobs import _join_thread
+
+    never_started = threading.Thread(target=lambda: None)
+    with pytest.raises(RuntimeError):
+        never_started.join(0.01)
+    t0 = time.monotonic()
+    _join_thread(never_started, 0.2)
+    assert 0.2 <= time.monotonic() - t0 < 5.0
+    late = threading.Thread(target=time.sleep, args=(0.05,))
+    threading.Timer(0.05, late.start).start()
+    _join_thread(late, 5.0)
+    assert late.ident is not None and not late.is_alive()
