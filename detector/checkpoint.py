@@ -12,7 +12,7 @@ import tempfile
 import warnings
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import torch
 
@@ -102,20 +102,26 @@ def save_checkpoint(path, model: FinoNet, **extra: Any) -> Path:
     return path
 
 
-def atomic_save(obj: Any, path) -> None:
-    """torch.save to a temporary file in the same folder, fsync, then rename over ``path``."""
+def atomic_write(path, write: Callable[[Any], None], mode: str = "wb") -> None:
+    """``write(f)`` into a temporary file in ``path``'s folder, fsync, then rename over ``path``: a crash
+    leaves the old file or none, never a partial one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
+        with os.fdopen(fd, mode) as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_save(obj: Any, path) -> None:
+    """torch.save through :func:`atomic_write`."""
+    atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def read_checkpoint(path, map_location="cpu") -> dict:

@@ -24,7 +24,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from fino_sim.metrics import classification_metrics, metrics_report
 
 from .checkpoint import (
     CheckpointError,
+    atomic_write,
     check_preprocess,
     load_checkpoint,
     preprocess_for,
@@ -219,16 +219,7 @@ def evaluate(model: FinoNet, dataset, batch_size: int = 8, device="cpu", num_wor
 # ---- run ------------------------------------------------------------------------------------------
 
 def _atomic_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda f: f.write(text), mode="w")
 
 
 def _resolve_device(opts: TrainOptions) -> torch.device:
