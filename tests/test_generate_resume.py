@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from fake_producer import assert_dataset_readable, dataset_snapshot, fake_episode
+from proc_util import alive, children, sigint_as_in_a_terminal
 
 from fino_sim.data import layout, writer
 from fino_sim.data.generate import GenerateConfig, generate
@@ -34,41 +35,11 @@ class Crash(BaseException):
     """Stands for kill -9 in the in-process test: nothing catches it, nothing cleans up."""
 
 
-def _children(pid: int) -> list[int]:
-    kids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            kids.append(int(stat.parent.name))
-    return kids
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state not in ("Z", "X")
-
-
 def _wait_gone(pids: list[int], limit_s: float = 20.0) -> list[int]:
     deadline = time.monotonic() + limit_s
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+    while time.monotonic() < deadline and any(alive(p) for p in pids):
         time.sleep(0.05)
-    return [p for p in pids if _alive(p)]
-
-
-def _sigint_as_in_a_terminal() -> None:
-    """In the child before exec: SIGINT back to its default action, as for a command typed at a terminal.
-
-    A shell without job control starts a background command (``pytest ... &`` in a script, a CI step run
-    with ``&``) with SIGINT ignored, and a child inherits that; Python then installs no KeyboardInterrupt
-    handler, so a Ctrl-C test would see the run finish with status 0 whatever the code under test does.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    return [p for p in pids if alive(p)]
 
 
 def _n_complete(root: Path) -> int:
@@ -93,7 +64,7 @@ def _kill_when(proc: subprocess.Popen, root: Path, at_least: int) -> int:
             pytest.fail(f"generate ended before it could be killed (rc {proc.returncode}): "
                         f"{proc.stdout.read().decode()[-2000:]}")
         time.sleep(0.01)
-    kids = _children(proc.pid)
+    kids = children(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     proc.stdout.close()
@@ -135,13 +106,13 @@ def test_ctrl_c_says_how_to_resume_and_the_resumed_run_equals_an_uninterrupted_o
             "--seed", str(CONFIG["seed"]), "--twins", "--failure-rate", str(CONFIG["failure_rate"]), "--workers", "2",
             "--no-progress", "--out", str(root)]
     proc = subprocess.Popen([sys.executable, "-c", _CLI, *argv], env=_env(), cwd=TESTS, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_as_in_a_terminal)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=sigint_as_in_a_terminal)
     while _n_complete(root) < 3:
         if proc.poll() is not None:
             pytest.fail(f"generate ended before it could be interrupted (rc {proc.returncode}): "
                         f"{proc.stderr.read()[-2000:]}")
         time.sleep(0.01)
-    kids = _children(proc.pid)
+    kids = children(proc.pid)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == EXIT_INTERRUPTED, f"{_n_complete(root)} complete; stdout {out[-500:]!r}; {err[-2000:]}"

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from proc_util import alive, children, sigint_as_in_a_terminal
 
 from fino_sim.jobs import LocalBackend, RecordLog, WorkerDied, run_jobs
 
@@ -223,33 +224,6 @@ def _first_fast(job: int, slow) -> int:
 
 
 # ----------------------------------------------------------------------------- parent death
-def _children(pid: int) -> list[int]:
-    kids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            kids.append(int(stat.parent.name))
-    return kids
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state not in ("Z", "X")
-
-
-def _sigint_as_in_a_terminal() -> None:
-    """In the child before exec: SIGINT back to its default action, as for a command typed at a terminal.
-
-    A shell without job control starts a background command (``pytest ... &``) with SIGINT ignored and
-    a child inherits that: Python then installs no KeyboardInterrupt handler and a Ctrl-C is not seen.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 _INTERRUPTED = ("import sys, test_jobs; from fino_sim.jobs import LocalBackend\n"
@@ -267,12 +241,12 @@ def test_ctrl_c_in_a_separate_process_is_never_lost(after, wait_s):
     time, and no worker is left."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED], env=env, cwd=TESTS, stdout=subprocess.PIPE,
-                            text=True, preexec_fn=_sigint_as_in_a_terminal)
+                            text=True, preexec_fn=sigint_as_in_a_terminal)
     try:
         lines = [proc.stdout.readline() for _ in range(1 + after)]
         assert lines[0] == "start\n", lines
         time.sleep(wait_s)
-        kids = _children(proc.pid)
+        kids = children(proc.pid)
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
     finally:
@@ -281,9 +255,9 @@ def test_ctrl_c_in_a_separate_process_is_never_lost(after, wait_s):
             proc.wait()
     assert proc.returncode == 130 and out.endswith("interrupted\n"), (proc.returncode, out[-300:])
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and any(_alive(p) for p in kids):
+    while time.monotonic() < deadline and any(alive(p) for p in kids):
         time.sleep(0.05)
-    assert not [p for p in kids if _alive(p)], "worker processes outlived the interrupted run"
+    assert not [p for p in kids if alive(p)], "worker processes outlived the interrupted run"
 
 
 def test_workers_die_with_a_killed_parent():
@@ -293,16 +267,16 @@ def test_workers_die_with_a_killed_parent():
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=TESTS, stdout=subprocess.PIPE, text=True)
     try:
         workers = {int(proc.stdout.readline()) for _ in range(4)}     # both workers have run jobs
-        kids = _children(proc.pid)
+        kids = children(proc.pid)
         assert workers <= set(kids) and len(workers) == 2
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         proc.stdout.close()
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and any(_alive(p) for p in kids):
+    while time.monotonic() < deadline and any(alive(p) for p in kids):
         time.sleep(0.05)
-    assert not [p for p in kids if _alive(p)], "worker processes outlived their killed parent"
+    assert not [p for p in kids if alive(p)], "worker processes outlived their killed parent"
 
 
 def test_stop_joins_a_manager_thread_whose_start_was_interrupted():
