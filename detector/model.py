@@ -13,6 +13,20 @@ Sizes follow the paper (Sec. III-C/D) and the reference model's parameter count 
 Dropout (``nn.Dropout``, so ``eval()`` turns it off) follows every conv, convLSTM and hidden FC layer except
 the first conv of block 1 and the last convLSTM of block 3 ("central dropout", Sec. III-D). The classifier
 layer has no dropout after it: it outputs the logits.
+
+``FinoNetConfig.variant`` selects one of the paper's Table I model families (``docs/detector_variants.md``):
+
+- ``finonet``: the model above (FINO-Net-RGB ... FINO-Net-RGB-D-A);
+- ``pretrained``: the FINO-Net-F rows. The RGB visual branch is meant to be initialized from VGG16
+  (:func:`fino_sim.detector.vgg.init_from_vgg`) and is frozen except its last convLSTM; with depth, a second,
+  trainable visual branch reads the depth frames and the two are late-fused (concatenated);
+- ``vgg``: the VGG baselines. VGG16's convolutions (frozen) turn each frame into a 512-d feature (global average
+  pool), an LSTM (``vgg_lstm`` = 1024 wide) runs over the frames and its last hidden state is the visual feature.
+
+Frozen parameters have ``requires_grad`` False and their modules stay in ``eval()`` mode when the model trains
+(batch-norm statistics and dropout as in inference), as a Keras layer with ``trainable=False`` does. The
+``pretrained`` and ``vgg`` variants normalize their frames with the ImageNet statistics VGG16 was trained on.
+Weights are never loaded in ``__init__``.
 """
 from __future__ import annotations
 
@@ -22,8 +36,52 @@ from typing import Optional, Sequence
 import torch
 from torch import nn
 
+from .vgg import DEPTH_MEAN, DEPTH_STD, FEATURES, IMAGENET_MEAN, IMAGENET_STD, MIN_IMAGE, VGG16
+
 MODALITIES = ("rgb", "depth", "audio")
 VISUAL_FEATURES = ("flatten", "pool")
+VARIANTS = ("finonet", "pretrained", "vgg")
+#: the modality sets the paper trains each variant on (F-D, F-A and VGG-A are not in it: VGG16's ImageNet
+#: features do not fit depth alone or audio); finonet takes any non-empty set.
+VARIANT_MODALITIES = {
+    "pretrained": (("rgb",), ("rgb", "depth"), ("rgb", "depth", "audio")),
+    "vgg": (("rgb",), ("depth",), ("rgb", "depth"), ("rgb", "depth", "audio")),
+}
+#: config fields that a config dict leaves out at their defaults, so a finonet config (and its checkpoints)
+#: reads and writes exactly as before the variants existed
+VARIANT_DEFAULTS = {"variant": "finonet", "vgg_lstm": 1024}
+_SHORT = {"rgb": "RGB", "depth": "D", "audio": "A"}
+
+
+def canonical_modalities(modalities) -> tuple[str, ...]:
+    """``modalities`` (a name, names or a comma list) in MODALITIES order; raises on unknown or repeated ones."""
+    mods = (modalities,) if isinstance(modalities, str) else tuple(modalities)
+    mods = tuple(m.strip() for part in mods for m in str(part).split(",") if m.strip())
+    for m in mods:
+        if m not in MODALITIES:
+            raise ValueError(f"unknown modality {m!r}; valid: {', '.join(MODALITIES)}")
+    if not mods or len(set(mods)) != len(mods):
+        raise ValueError(f"modalities must be a non-empty set of {', '.join(MODALITIES)}, got {modalities!r}")
+    return tuple(m for m in MODALITIES if m in mods)
+
+
+def check_variant(variant: str, modalities) -> tuple[str, ...]:
+    """The canonical modalities, after checking ``variant`` is known and the paper trains it on them."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; valid variants: {', '.join(VARIANTS)}")
+    mods = canonical_modalities(modalities)
+    allowed = VARIANT_MODALITIES.get(variant)
+    if allowed is not None and mods not in allowed:
+        valid = "; ".join(f"{'+'.join(a)} ({model_name(variant, a)})" for a in allowed)
+        raise ValueError(f"variant {variant!r} does not take modalities {'+'.join(mods)}; valid: {valid}")
+    return mods
+
+
+def model_name(variant: str, modalities) -> str:
+    """The paper's Table I name: FINO-Net-RGB-D-A, FINO-Net-F-RGB-D, VGG-RGB-D, ..."""
+    mods = canonical_modalities(modalities)
+    prefix = {"finonet": "FINO-Net", "pretrained": "FINO-Net-F", "vgg": "VGG"}[variant]
+    return prefix + "-" + "-".join(_SHORT[m] for m in mods)
 
 
 def _check_int(name: str, value, minimum: int = 1) -> None:
@@ -46,7 +104,8 @@ class FinoNetConfig:
     ``n_first + n_last`` frames of ``image_size`` x ``image_size`` and ``n_mfcc`` x ``n_windows`` MFCCs are the
     input (the preprocessing is built from these fields). ``visual_feature``: "flatten" (the paper: the last
     hidden state flattened) or "pool" (its spatial mean, one value per filter). The fused width is computed
-    from the sizes (:meth:`fused_size`), never given.
+    from the sizes (:meth:`fused_size`), never given. ``variant`` (see the module docstring) and ``vgg_lstm``
+    (the VGG baseline's LSTM width) are left out of :meth:`to_dict` at their defaults.
     """
 
     name: str = "paper"
@@ -69,6 +128,9 @@ class FinoNetConfig:
     lr: float = 1e-6
     weight_decay: float = 0.0
     batch_size: int = 16
+    # the Table I variant and the VGG baseline's LSTM width (paper: 1024)
+    variant: str = "finonet"
+    vgg_lstm: int = 1024
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -79,7 +141,7 @@ class FinoNetConfig:
         except TypeError:
             raise ValueError("FinoNetConfig.vision_filters and audio_filters must be sequences of integers") from None
         for name in ("image_size", "n_first", "n_last", "conv_kernel", "lstm_kernel", "n_mfcc", "n_windows",
-                     "audio_kernel", "audio_fc", "fusion_width", "batch_size"):
+                     "audio_kernel", "audio_fc", "fusion_width", "batch_size", "vgg_lstm"):
             _check_int(name, getattr(self, name))
         if not self.vision_filters:
             raise ValueError("FinoNetConfig.vision_filters is empty; expected one filter count per block")
@@ -102,8 +164,14 @@ class FinoNetConfig:
             raise ValueError(f"FinoNetConfig.dropout must be < 1, got {self.dropout!r}")
         _check_number("lr", self.lr, 0.0, lo_open=True)
         _check_number("weight_decay", self.weight_decay, 0.0)
+        if self.variant not in VARIANTS:
+            raise ValueError(f"FinoNetConfig.variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
         sizes = self.vision_sizes()
-        if sizes[-1] < 1:
+        if self.variant == "vgg":
+            if self.image_size < MIN_IMAGE:
+                raise ValueError(f"FinoNetConfig.image_size {self.image_size} is too small for VGG16's five "
+                                 f"max-pools; the vgg variant needs at least {MIN_IMAGE}")
+        elif sizes[-1] < 1:
             raise ValueError(f"FinoNetConfig.image_size {self.image_size} is too small for {len(self.vision_filters)} "
                              f"unpadded blocks (map sizes {sizes}); expected a final map of at least 1x1")
         if self.audio_windows_out() < 1:
@@ -139,7 +207,8 @@ class FinoNetConfig:
         raise ValueError(f"unknown config {name!r}; valid configs: paper, small")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The fields as a dict; ``variant`` and ``vgg_lstm`` only where they differ from their defaults."""
+        return {k: v for k, v in asdict(self).items() if k not in VARIANT_DEFAULTS or v != VARIANT_DEFAULTS[k]}
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "config") -> "FinoNetConfig":
@@ -150,10 +219,10 @@ class FinoNetConfig:
         if unknown:
             raise ValueError(f"{where} has field(s) {', '.join(unknown)} that this fino-sim's FinoNetConfig "
                              f"does not know")
-        missing = sorted(known - set(d))
+        missing = sorted(known - set(d) - set(VARIANT_DEFAULTS))
         if missing:
             raise ValueError(f"{where} lacks FinoNetConfig field(s) {', '.join(missing)}")
-        return cls(**d)
+        return cls(**{**VARIANT_DEFAULTS, **d})
 
     # -- derived sizes --
 
@@ -180,9 +249,17 @@ class FinoNetConfig:
         return self.audio_filters[-1]
 
     def fused_size(self, modalities: Sequence[str] = MODALITIES) -> int:
-        """Width of the concatenated feature fed to the fusion FC for these modalities."""
+        """Width of the concatenated feature fed to the fusion FC for these modalities (and this variant)."""
         mods = set(modalities)
-        vision = self.vision_features() if mods & {"rgb", "depth"} else 0
+        visual = mods & {"rgb", "depth"}
+        if not visual:
+            vision = 0
+        elif self.variant == "vgg":
+            vision = self.vgg_lstm
+        elif self.variant == "pretrained" and visual == {"rgb", "depth"}:
+            vision = 2 * self.vision_features()           # RGB and depth branches, late-fused
+        else:
+            vision = self.vision_features()
         return vision + (self.audio_features() if "audio" in mods else 0)
 
 
@@ -285,35 +362,104 @@ class AudioBranch(nn.Module):
         return y.amax(dim=2)
 
 
+class ChannelNorm(nn.Module):
+    """(x - mean) / std per channel of (B, T, C, H, W) frames; the statistics are constants (not in the state dict)."""
+
+    def __init__(self, mean: Sequence[float], std: Sequence[float]):
+        super().__init__()
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 1, -1, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 1, -1, 1, 1), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+
+def imagenet_norm(channels: Sequence[str]) -> ChannelNorm:
+    """The normalization VGG16's weights expect, for inputs of ``channels`` ("rgb" = 3 channels, "depth" = 1)."""
+    mean, std = [], []
+    for c in channels:
+        mean += list(IMAGENET_MEAN) if c == "rgb" else [DEPTH_MEAN]
+        std += list(IMAGENET_STD) if c == "rgb" else [DEPTH_STD]
+    return ChannelNorm(mean, std)
+
+
+class VGGBranch(nn.Module):
+    """The VGG baseline's visual branch: VGG16's convolutions per frame, a global average pool (512 features per
+    frame), a one-layer LSTM of ``cfg.vgg_lstm`` over the frames; the feature is its last hidden state."""
+
+    def __init__(self, in_channels: int, cfg: FinoNetConfig):
+        super().__init__()
+        self.vgg = VGG16(in_channels)
+        self.lstm = nn.LSTM(FEATURES, cfg.vgg_lstm, batch_first=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, t = x.shape[:2]
+        f = self.vgg(x.flatten(0, 1)).mean(dim=(2, 3))          # (B * T, 512)
+        out, _ = self.lstm(f.unflatten(0, (b, t)))
+        return out[:, -1]
+
+
 class FinoNet(nn.Module):
     """FINO-Net for the given modalities; ``model(rgb=, depth=, audio=)`` returns (B, 2) logits (1 = failure).
 
     Inputs are batched as :class:`fino_sim.data.FailureDataset` yields them: rgb (B, T, 3, S, S), depth
-    (B, T, 1, S, S), audio (B, n_mfcc, n_windows). RGB and depth are stacked on the channel axis (early fusion).
+    (B, T, 1, S, S), audio (B, n_mfcc, n_windows). RGB and depth are stacked on the channel axis (early fusion),
+    except in the ``pretrained`` variant, where each has its own visual branch (``vision`` for RGB,
+    ``depth_vision`` for depth). :meth:`frozen_parameters` are the ones the variant keeps fixed.
     """
 
     def __init__(self, config: FinoNetConfig, modalities: Sequence[str] = MODALITIES):
         super().__init__()
         if not isinstance(config, FinoNetConfig):
             raise ValueError(f"config must be a FinoNetConfig, got {type(config).__name__}")
-        mods = (modalities,) if isinstance(modalities, str) else tuple(modalities)
-        for m in mods:
-            if m not in MODALITIES:
-                raise ValueError(f"unknown modality {m!r}; valid: {', '.join(MODALITIES)}")
-        if not mods or len(set(mods)) != len(mods):
-            raise ValueError(f"modalities must be a non-empty set of {', '.join(MODALITIES)}, got {modalities!r}")
+        mods = check_variant(config.variant, modalities)
         self.config = config
-        self.modalities = tuple(m for m in MODALITIES if m in mods)        # canonical order
+        self.modalities = mods                  # canonical order
+        self.variant_name = model_name(config.variant, mods)       # the Table I row, e.g. FINO-Net-F-RGB-D
+        visual = tuple(m for m in ("rgb", "depth") if m in mods)
         self.vision_channels = 3 * ("rgb" in mods) + ("depth" in mods)
-        p = config.dropout
-        self.vision = VisionBranch(self.vision_channels, config) if self.vision_channels else None
+        self.norm = None if config.variant == "finonet" or not visual else imagenet_norm(visual)
+        self.depth_vision = None
+        if not visual:
+            self.vision = None
+        elif config.variant == "vgg":
+            self.vision = VGGBranch(self.vision_channels, config)
+        elif config.variant == "pretrained":
+            self.vision = VisionBranch(3, config)
+            self.depth_vision = VisionBranch(1, config) if "depth" in mods else None
+        else:
+            self.vision = VisionBranch(self.vision_channels, config)
         self.audio = AudioBranch(config) if "audio" in mods else None
+        p = config.dropout
         if self.modalities == ("audio",):
             self.fusion = nn.Sequential(nn.Linear(config.audio_features(), config.audio_fc), nn.ReLU(inplace=True),
                                         nn.Dropout(p), nn.Linear(config.audio_fc, 2))
         else:
             self.fusion = nn.Sequential(nn.Linear(config.fused_size(self.modalities), config.fusion_width),
                                         nn.ReLU(inplace=True), nn.Dropout(p), nn.Linear(config.fusion_width, 2))
+        for q in self.frozen_parameters():
+            q.requires_grad_(False)
+
+    def frozen_modules(self) -> list[nn.Module]:
+        """The modules this variant keeps fixed: ``pretrained``, the RGB branch but its last convLSTM; ``vgg``,
+        VGG16's convolutions; ``finonet``, none."""
+        if self.config.variant == "pretrained":
+            last = self.vision.blocks[-1]
+            return [*self.vision.blocks[:-1], last.convs]
+        if self.config.variant == "vgg" and self.vision is not None:
+            return [self.vision.vgg]
+        return []
+
+    def frozen_parameters(self) -> list[nn.Parameter]:
+        return [q for m in self.frozen_modules() for q in m.parameters()]
+
+    def train(self, mode: bool = True) -> "FinoNet":
+        """``nn.Module.train``, with the frozen modules left in eval mode (fixed batch-norm statistics, no dropout)."""
+        super().train(mode)
+        if mode:
+            for m in self.frozen_modules():
+                m.eval()
+        return self
 
     def _check(self, name: str, x, expected: tuple) -> None:
         if not isinstance(x, torch.Tensor):
@@ -345,16 +491,26 @@ class FinoNet(nn.Module):
         if audio is not None:
             self._check("audio", audio, (batch, cfg.n_mfcc, cfg.n_windows))
         feats = []
-        if self.vision is not None:
+        if self.depth_vision is not None:           # pretrained with depth: two branches, late fusion
+            x = self.norm(torch.cat([rgb, depth], dim=2))
+            feats += [self.vision(x[:, :, :3]), self.depth_vision(x[:, :, 3:])]
+        elif self.vision is not None:
             x = torch.cat([v for v in (rgb, depth) if v is not None], dim=2) if rgb is not None and depth is not None \
                 else (rgb if rgb is not None else depth)
-            feats.append(self.vision(x))
+            feats.append(self.vision(x if self.norm is None else self.norm(x)))
         if self.audio is not None:
             feats.append(self.audio(audio))
         return self.fusion(torch.cat(feats, dim=1) if len(feats) > 1 else feats[0])
 
     def branch_parameters(self) -> dict[str, int]:
-        """Parameter counts of the vision branch, the audio branch and the fusion layers."""
+        """Parameter counts of the vision branch, the audio branch and the fusion layers (``depth_vision`` and
+        ``trainable`` too, for the variants that have a depth branch or frozen layers)."""
         def count(m):
             return 0 if m is None else sum(p.numel() for p in m.parameters())
-        return {"vision": count(self.vision), "audio": count(self.audio), "fusion": count(self.fusion)}
+        out = {"vision": count(self.vision), "audio": count(self.audio), "fusion": count(self.fusion)}
+        if self.depth_vision is not None:
+            out["depth_vision"] = count(self.depth_vision)
+        if self.config.variant != "finonet":
+            frozen = {id(q) for q in self.frozen_parameters()}
+            out["trainable"] = sum(q.numel() for q in self.parameters() if id(q) not in frozen)
+        return out

@@ -8,6 +8,11 @@ One run writes into its ``out`` folder:
 - ``train_log.jsonl``: one line per finished epoch;
 - ``metrics.json``: written once at the end, after the test split is scored with ``best.pt``.
 
+``variant`` picks the Table I model (:data:`fino_sim.detector.model.VARIANTS`); the ``pretrained`` and ``vgg``
+variants start from the VGG16 weights file ``vgg_weights`` (torchvision's format) or, without one, from random
+VGG16 weights drawn from the seed, and ``metrics.json`` then says ``"vgg_weights": null``. ``train_episodes``
+trains on a random subset of the train split (the validation and test splits stay whole).
+
 Every file is written to a temporary name and renamed. Randomness: the model's initial weights and dropout
 come from ``torch.manual_seed(seed)`` (its state is saved with ``last.pt``); the batch order of epoch ``e`` is a
 permutation drawn from ``numpy.random.default_rng([seed, e])``; the frames and augmentation of each item come
@@ -25,7 +30,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional
 
@@ -46,11 +51,18 @@ from .checkpoint import (
     read_checkpoint,
     save_checkpoint,
 )
-from .model import MODALITIES, FinoNet, FinoNetConfig
+from .model import MODALITIES, VARIANTS, FinoNet, FinoNetConfig, check_variant, model_name
+from .vgg import init_from_vgg, load_vgg16_weights, random_vgg16_state
 
 FREEZE = ("none", "vision", "audio")
 #: TrainOptions fields that may change when a run is resumed (they do not change what is computed on CPU).
 RESUMABLE_CHANGES = ("epochs", "num_workers", "device", "progress", "checkpoint_every", "resume", "threads")
+#: TrainOptions fields left out of the fingerprint at these values, so runs started before the fields existed
+#: still resume and their metrics' options read as before
+FINGERPRINT_DEFAULTS = {"variant": (None, "finonet"), "vgg_weights": (None,), "train_episodes": (None,)}
+#: the second key of the training subset's generator, default_rng([seed, SUBSET_KEY]): a number no epoch reaches,
+#: so the subset is not drawn from the same stream as an epoch's batch order (default_rng([seed, epoch]))
+SUBSET_KEY = 2**32 - 1
 
 
 @dataclass
@@ -77,6 +89,9 @@ class TrainOptions:
     checkpoint: Optional[str] = None             # fine-tuning: the checkpoint to start from
     annotations: Optional[str] = None            # folder of <action>_annotation.txt files (the released labels)
     freeze: str = "none"                         # fine-tuning: "vision", "audio" or "none"
+    variant: Optional[str] = None                # training: finonet / pretrained / vgg (None: the config's)
+    vgg_weights: Optional[str] = None            # pretrained / vgg: a torchvision vgg16 state dict (None: random)
+    train_episodes: Optional[int] = None         # train on this many episodes of the train split (None: all)
 
     def __post_init__(self):
         mods = (self.modalities,) if isinstance(self.modalities, str) else tuple(self.modalities)
@@ -91,7 +106,7 @@ class TrainOptions:
             self.tasks = tuple(t.strip() for t in self.tasks.split(",") if t.strip())
         elif not isinstance(self.tasks, str):
             self.tasks = tuple(self.tasks)
-        for name in ("threads", "batch_size"):
+        for name in ("threads", "batch_size", "train_episodes"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -105,12 +120,33 @@ class TrainOptions:
             raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
         if self.freeze not in FREEZE:
             raise ValueError(f"freeze must be one of {', '.join(FREEZE)}, got {self.freeze!r}")
+        if self.variant is not None and self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; valid variants: {', '.join(VARIANTS)}")
+        if self.vgg_weights is not None:
+            self.vgg_weights = str(self.vgg_weights)
         if self.checkpoint is None:
-            if not isinstance(self.config, FinoNetConfig):
-                FinoNetConfig.named(self.config)       # raises on an unknown name
+            cfg = self.model_config()                  # raises on an unknown name or a conflicting variant
+            check_variant(cfg.variant, self.modalities)
+            if self.vgg_weights is not None and cfg.variant == "finonet":
+                raise ValueError("vgg_weights applies to the pretrained and vgg variants; this run trains finonet")
             if self.freeze != "none":
                 raise ValueError("freeze applies to fine-tuning (a checkpoint to start from); "
                                  "training starts from scratch")
+        else:
+            for name in ("variant", "vgg_weights"):
+                if getattr(self, name) is not None:
+                    raise ValueError(f"{name} applies to training; fine-tuning takes the model (and its weights) "
+                                     f"from the checkpoint {self.checkpoint}")
+
+    def model_config(self) -> FinoNetConfig:
+        """The training run's FinoNetConfig: ``config`` (an object or a name) with ``variant`` applied."""
+        cfg = self.config if isinstance(self.config, FinoNetConfig) else FinoNetConfig.named(self.config)
+        if self.variant is None or self.variant == cfg.variant:
+            return cfg
+        if isinstance(self.config, FinoNetConfig) and cfg.variant != "finonet":
+            raise ValueError(f"variant {self.variant!r} conflicts with the config's variant {cfg.variant!r}; "
+                             f"give one of them")
+        return replace(cfg, variant=self.variant)
 
     def fingerprint(self) -> dict:
         d = asdict(self)
@@ -118,6 +154,9 @@ class TrainOptions:
             d["config"] = self.config.to_dict()
         for k in RESUMABLE_CHANGES:
             d.pop(k)
+        for k, defaults in FINGERPRINT_DEFAULTS.items():
+            if d[k] in defaults:
+                d.pop(k)
         d["modalities"] = list(d["modalities"])
         d["tasks"] = d["tasks"] if isinstance(d["tasks"], str) else list(d["tasks"])
         return d
@@ -232,27 +271,48 @@ def _resolve_device(opts: TrainOptions) -> torch.device:
     return dev
 
 
+def _branches(model: FinoNet, freeze: str) -> list[nn.Module]:
+    """The modules ``freeze`` names: "vision", every visual branch (RGB-D, or RGB and depth); "audio", the audio one."""
+    found = {"vision": [model.vision, model.depth_vision], "audio": [model.audio]}.get(freeze, [])
+    return [m for m in found if m is not None]
+
+
 def apply_freeze(model: FinoNet, freeze: str) -> list[nn.Parameter]:
-    """Freeze a branch (no gradients; its batch-norm statistics stay as trained); returns the trainable parameters."""
+    """Freeze a branch (no gradients; its batch-norm statistics stay as trained); returns the trainable parameters.
+
+    The parameters the model's variant keeps frozen (:meth:`FinoNet.frozen_parameters`) stay frozen in any case.
+    """
     if freeze not in FREEZE:
         raise ValueError(f"freeze must be one of {', '.join(FREEZE)}, got {freeze!r}")
-    branch = {"vision": model.vision, "audio": model.audio}.get(freeze)
-    if freeze != "none" and branch is None:
+    branches = _branches(model, freeze)
+    if freeze != "none" and not branches:
         raise ValueError(f"--freeze {freeze}: the checkpoint's model has no {freeze} branch "
                          f"(modalities {', '.join(model.modalities)})")
+    frozen = {id(p) for p in model.frozen_parameters()}
+    frozen |= {id(p) for m in branches for p in m.parameters()}
     for p in model.parameters():
-        p.requires_grad_(True)
-    if branch is not None:
-        for p in branch.parameters():
-            p.requires_grad_(False)
+        p.requires_grad_(id(p) not in frozen)
     return [p for p in model.parameters() if p.requires_grad]
 
 
 def _train_mode(model: FinoNet, freeze: str) -> None:
-    model.train()
-    branch = {"vision": model.vision, "audio": model.audio}.get(freeze)
-    if branch is not None:
+    model.train()                      # keeps the variant's frozen modules in eval mode
+    for branch in _branches(model, freeze):
         branch.eval()
+
+
+def subset_train(dataset, n: int, seed: int) -> None:
+    """Keep ``n`` episodes of a (Cached)FailureDataset, drawn by ``default_rng([seed, SUBSET_KEY])``, in place.
+
+    The draw is the first ``n`` of one permutation, so for one seed a smaller subset lies inside a larger one
+    (a learning curve adds episodes instead of drawing new ones). ``n`` at or above the split's size keeps all.
+    """
+    base = getattr(dataset, "base", dataset)     # CachedFailureDataset indexes through its FailureDataset
+    eps = list(base.episodes)
+    if n >= len(eps):
+        return
+    keep = np.random.default_rng([seed, SUBSET_KEY]).permutation(len(eps))[:n]
+    base.episodes = [eps[i] for i in sorted(keep)]
 
 
 def _split_summary(ds) -> dict:
@@ -330,14 +390,23 @@ def _run(opts: TrainOptions, after_batch, log) -> dict:
         pre_expected = preprocess_for(cfg, pre)
         check_preprocess(pre, pre_expected, what=f"the sizes of checkpoint {opts.checkpoint}'s model config")
     else:
-        cfg = opts.config if isinstance(opts.config, FinoNetConfig) else FinoNetConfig.named(opts.config)
+        cfg = opts.model_config()
         modalities = opts.modalities
         torch.manual_seed(opts.seed)
         model = FinoNet(cfg, modalities)
         pre = preprocess_for(cfg)
+    vgg_init = None
+    if opts.checkpoint is None and cfg.variant != "finonet":
+        # the file's weights, or random VGG16 weights from the run's seed (a generator of their own: the global
+        # torch RNG, which dropout draws from, is left where torch.manual_seed put it); a resumed run then loads
+        # its last.pt over them, and its metrics still describe the initialization
+        vgg = load_vgg16_weights(opts.vgg_weights) if opts.vgg_weights else random_vgg16_state(opts.seed)
+        vgg_init = init_from_vgg(model, vgg).summary()
     batch_size = opts.batch_size or cfg.batch_size
     lr = opts.lr or cfg.lr
     train_ds, val_ds, test_ds = _datasets(opts, modalities, pre)
+    if opts.train_episodes is not None:
+        subset_train(train_ds, opts.train_episodes, opts.seed)
     params = apply_freeze(model, opts.freeze)
     model.to(device)
     optimizer = torch.optim.Adam(params, lr=lr, weight_decay=cfg.weight_decay)
@@ -371,6 +440,8 @@ def _run(opts: TrainOptions, after_batch, log) -> dict:
     n_batches = math.ceil(len(train_ds) / batch_size)
     info = {"config": cfg.to_dict(), "modalities": list(modalities), "preprocess": pre.to_dict(), "lr": lr,
             "batch_size": batch_size, "options": opts.fingerprint()}
+    if cfg.variant != "finonet":
+        info["vgg_weights"] = opts.vgg_weights
 
     def save_state():
         ts = {"options": opts.fingerprint(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
@@ -471,6 +542,9 @@ def _run(opts: TrainOptions, after_batch, log) -> dict:
               "modalities": list(modalities), "config": cfg.to_dict(), "preprocess": _jsonable(pre.to_dict()),
               "options": _jsonable(opts.fingerprint()), "lr": lr, "batch_size": batch_size, "seed": opts.seed,
               "start_checkpoint": opts.checkpoint, "freeze": opts.freeze,
+              "variant": cfg.variant, "model_name": model_name(cfg.variant, modalities),
+              "vgg_weights": opts.vgg_weights if cfg.variant != "finonet" else None, "vgg_init": vgg_init,
+              "train_episodes": opts.train_episodes,
               "splits": {name: _split_summary(ds)
                          for name, ds in (("train", train_ds), ("val", val_ds), ("test", test_ds))},
               "best_epoch": best["epoch"], "epochs_run": st.epoch, "stopped_early": st.stopped_early,

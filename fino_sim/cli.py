@@ -154,8 +154,13 @@ def _run_training(args, **kw) -> int:
     res = run(opts)
     t = res["test"]["overall"]
     sizes = ", ".join(f"{s} {res['splits'][s]['n']}" for s in ("train", "val", "test"))
-    print(f"test: weighted F1 {t['f1']:.3f} (majority class {t['majority']['f1']:.3f}), accuracy {t['accuracy']:.3f}, "
-          f"AUROC {'-' if t['auroc'] is None else format(t['auroc'], '.3f')} on {t['n']} episodes; best epoch "
+    model = ""         # finonet runs print the line as they always have
+    if res.get("variant", "finonet") != "finonet":
+        weights = res["vgg_weights"] or "random VGG weights"
+        model = f" [{res['model_name']}{', ' + weights if res['command'] == 'train' else ''}]"
+    print(f"test{model}: weighted F1 {t['f1']:.3f} (majority class {t['majority']['f1']:.3f}), "
+          f"accuracy {t['accuracy']:.3f}, AUROC {'-' if t['auroc'] is None else format(t['auroc'], '.3f')} "
+          f"on {t['n']} episodes; best epoch "
           f"{res['best_epoch']} of {res['epochs_run']}; splits {sizes} -> {Path(args.out) / 'metrics.json'}")
     return 0
 
@@ -169,8 +174,10 @@ def cmd_train(args) -> int:
     example:
       fino-sim train --data data/sim --modalities rgb,depth,audio --config small --epochs 50 --out runs/sim
       fino-sim train --data data/sim --config paper --device cuda --amp --num-workers 4 --out runs/paper --resume
+      fino-sim train --data data/sim --modalities rgb,depth --variant pretrained --vgg-weights vgg16.pth --out runs/f
     """
-    return _run_training(args, modalities=args.modalities, config=args.config)
+    return _run_training(args, modalities=args.modalities, config=args.config, variant=args.variant,
+                         vgg_weights=args.vgg_weights)
 
 
 def cmd_finetune(args) -> int:
@@ -382,6 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_training_options(p, tasks_help)
     p.add_argument("--modalities", default="rgb,depth,audio", help="comma list of rgb, depth, audio")
     p.add_argument("--config", default="small", choices=("small", "paper"), help="model sizes and optimizer settings")
+    p.add_argument("--variant", default="finonet", choices=("finonet", "pretrained", "vgg"),
+                   help="the paper's Table I model: finonet (FINO-Net-*), pretrained (FINO-Net-F-*: VGG16-initialized, "
+                        "frozen but the last convLSTM; rgb, rgb+depth, rgb+depth+audio), vgg (VGG16 + LSTM 1024 "
+                        "baselines; rgb, depth, rgb+depth, rgb+depth+audio)")
+    p.add_argument("--vgg-weights", default=None, metavar="PATH",
+                   help="a torchvision vgg16 state dict (.pth) for --variant pretrained or vgg "
+                        "(default: random VGG weights)")
     p.set_defaults(annotations=None)
 
     p = _add_verb(sub, "finetune", cmd_finetune, "fine-tune a FINO-Net checkpoint, e.g. on the real FAILURE data")
