@@ -40,6 +40,17 @@ HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1] - 0.27, TABLE_TOP_Z + 0.2])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
+#: Randomness stages of an episode, in ``SeedSequence.spawn`` order (append new stages at the end:
+#: inserting one renumbers the children after it): robosuite's samplers, the scene (table, lights,
+#: objects, injected magnitudes drawn by the task), the scripted expert, the head camera's pose jitter,
+#: the depth noise, the audio (contact sounds, robot noise, room).
+RNG_STAGES = ("scene", "layout", "expert", "camera", "depth_noise", "audio")
+
+
+def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
+    """Stage name (``RNG_STAGES``) -> a generator on that stage's child of ``SeedSequence(seed)``."""
+    children = np.random.SeedSequence(seed).spawn(len(RNG_STAGES))
+    return {name: np.random.default_rng(c) for name, c in zip(RNG_STAGES, children, strict=True)}
 
 
 def look_at(pos, target) -> np.ndarray:
@@ -222,8 +233,8 @@ class FinoTaskEnv(gym.Env):
         if failure is not None:
             check_mode(self.task_name, failure.mode)
         self.failure = failure
-        rng = self.np_random
-        self.scene.rng = np.random.default_rng(int(rng.integers(2**63)))  # robosuite samplers draw from env.rng
+        rng = self._stage_rngs(seed)
+        self.scene.rng = rng["scene"]  # robosuite samplers draw from env.rng
         self.scene.reset()
         self._grip_fault(False)
         sim = self.scene.sim
@@ -234,21 +245,28 @@ class FinoTaskEnv(gym.Env):
             self.injection = {"mode": failure.mode, "severity": failure.severity, **failure.magnitude(self.task_name),
                               "start": None}
         self.to_inject = Injection.of(failure, self.task_name)
-        self.randomization = self._randomize_common(rng)
-        self.randomization.update(self._initialize(rng))
+        self.randomization = self._randomize_common(rng["layout"])
+        self.randomization.update(self._initialize(rng["layout"]))
         sim.forward()
         self._left_park = self._left_park_pose() if self._act_left is not None else None
         self.layout.update(home=self.eef_pos())  # every expert starts and ends here
-        self.expert = self._expert(rng)
-        self._obs_rng = np.random.default_rng(int(rng.integers(2**63)))
+        self.expert = self._expert(rng["expert"])
+        self._obs_rng = rng["depth_noise"]
         self._next_frame = 0.0
         self.recorder.clear(self.expert.stage_log)
         self.invalid_reason = None
         self.done = False
-        self._start_sensors(rng)
-        self._start_audio(np.random.default_rng(int(rng.integers(2**63))))
+        self._start_sensors(rng["camera"])
+        self._start_audio(rng["audio"])
         self._capture(force=True)
         return self._obs(), self._info()
+
+    def _stage_rngs(self, seed: int | None) -> dict[str, np.random.Generator]:
+        """One generator per stage (``RNG_STAGES``), each from its own child of the episode seed
+        (``SeedSequence(seed).spawn``): a draw added to one stage leaves every other stage's draws as
+        they were. Without a seed the root comes from the env's ``np_random`` (seeded by the last
+        ``reset(seed=...)``), so unseeded resets still follow from the first seed."""
+        return stage_rngs(seed if seed is not None else int(self.np_random.integers(2**63)))
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float32)

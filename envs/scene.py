@@ -28,6 +28,12 @@ from robosuite.models.tasks import ManipulationTask  # noqa: E402
 #: TableArena at ``table_offset`` z).
 TABLE_FULL_SIZE = (0.8, 1.2, 0.05)
 TABLE_TOP_Z = 0.8
+#: Physics substeps (2 ms each) per run of robosuite's OSC controller: 100 Hz, its torques held in
+#: between, as a torque-controlled arm's controller period. robosuite runs it at every substep (500 Hz),
+#: which is three quarters of a control step's cost; at 100 Hz the scripted experts track their targets
+#: the same (mean end-effector error within 0.2 mm over push/place/put_on episodes), at 20 Hz (once per
+#: control step) the held damping term lags and a clean push toppled its box.
+CONTROLLER_PERIOD = 5
 
 
 @dataclass
@@ -251,13 +257,15 @@ class FinoScene(ManipulationEnv):
 
     # stepping -----------------------------------------------------------------------------
     def advance(self, action: np.ndarray) -> None:
-        """One control step: robosuite's controller at every physics substep, hook after each."""
+        """One control step: robosuite's controller every ``CONTROLLER_PERIOD`` physics substeps, its
+        torques held in between (``data.ctrl`` persists across steps), ``substep_hook`` after each."""
         policy_step = True
         n_sub = int(round(self.control_timestep / self.model_timestep))
         hook = self.substep_hook
-        for _ in range(n_sub):
+        for i in range(n_sub):
             self.sim.step1()
-            self._pre_action(action, policy_step)
+            if i % CONTROLLER_PERIOD == 0:
+                self._pre_action(action, policy_step)
             self.sim.step2()
             if hook is not None:
                 hook()

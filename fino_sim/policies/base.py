@@ -71,6 +71,9 @@ class Expert:
         self._from = (np.asarray(start_pos, float), start_rot)
         self._done_at = None
         self._bias = np.zeros(3)
+        #: integral action on/off; a task turns it off while the held object rests on its support,
+        #: where the residual is the object's, not the arm's, and integrating it pushes the support
+        self.integrate = True
         self._last_eef = None
         self._next(0.0)
 
@@ -114,7 +117,9 @@ class Expert:
             a = min(1.0, (t - self._t_start) / self._move)
             a = a * a * (3 - 2 * a)  # smoothstep: no velocity jumps at waypoints
             pos, rot, grip = p0 + (w.pos - p0) * a, self._slerp(a), w.grip
-            if eef_pos is not None and t - self._t_start >= self._move and self._speed(eef_pos) < self.settled_speed:
+            settled = (eef_pos is not None and t - self._t_start >= self._move
+                       and self._speed(eef_pos) < self.settled_speed)
+            if settled and self.integrate:
                 # integral action on the steady residual (robosuite's OSC leaves Baxter short of its
                 # targets), only once the arm has settled: integrating its lag makes it overshoot
                 self._bias = np.clip(self._bias + self.ki * (w.pos - np.asarray(eef_pos)), -0.03, 0.03)
