@@ -1,0 +1,183 @@
+"""bench/table1.py, the Table I experiment runner: plan, resumable log, pour subsets, table and plot, end to end
+on a tiny generate-like dataset with a tiny model (one epoch per run)."""
+import importlib.util
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fino_sim.data import layout as L
+from fino_sim.detector import FinoNetConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = FinoNetConfig(name="tiny", image_size=40, n_first=2, n_last=2, vision_filters=(4, 6, 8), visual_feature="pool",
+                     n_windows=40, audio_kernel=8, audio_filters=(5, 7), audio_fc=9, fusion_width=11, lr=3e-3,
+                     batch_size=4)
+
+
+def _load_table1():
+    """bench/table1.py as a module (bench/ is a folder of scripts, not a package)."""
+    spec = importlib.util.spec_from_file_location("bench_table1", ROOT / "bench" / "table1.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod          # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+T = _load_table1()
+
+
+def make_tiny_dataset(root, tasks=("place", "pour"), per_label=6, size=32, n_frames=8, fps=10.0, audio_s=0.3,
+                      seed=0):
+    """A generate-like dataset with ``per_label`` successes and failures per task (6 leave each label 3 train, 1 val
+    and 2 test bags under the reference split). Failures show a red square in their last frames and a click in
+    their audio; episodes.jsonl gives pour failures the types spill, spill, drop in turn (place: drop)."""
+    import soundfile as sf
+    import tifffile
+    from PIL import Image
+
+    root = Path(root)
+    rng = np.random.default_rng(seed)
+    lines, counts = [], {}
+    times = np.arange(n_frames) / fps
+    third = n_frames // 3
+    phases = {"approach": [0.0, float(times[third - 1])],
+              "manipulate": [float(times[third]), float(times[2 * third - 1])],
+              "retreat": [float(times[2 * third]), float(times[-1])]}
+    for task in tasks:
+        rows = ["name,label,start"]
+        for bag in range(1, 2 * per_label + 1):
+            label = bag % 2
+            rgb_dir, depth_dir = L.rgb_dir(root, task, bag), L.depth_dir(root, task, bag)
+            rgb_dir.mkdir(parents=True)
+            depth_dir.mkdir(parents=True)
+            for i, t in enumerate(times):
+                img = np.full((size, size, 3), 220, np.uint8) + rng.integers(0, 20, (size, size, 3), dtype=np.uint8)
+                if label and i >= 2 * third:
+                    img[4:12, 4:12] = (200, 30, 30)
+                Image.fromarray(img).save(rgb_dir / f"{L.frame_name(i)}{L.RGB_EXT}", compress_level=1)
+                (rgb_dir / f"{L.frame_name(i)}{L.STAMP_EXT}").write_text(f"{t:.6f}\n")
+                tifffile.imwrite(depth_dir / f"{L.frame_name(i)}{L.DEPTH_EXT}",
+                                 (1000 + rng.integers(0, 30, (size, size))).astype(np.uint16))
+            n = int(audio_s * L.SAMPLE_RATE)
+            wav = 300 * rng.standard_normal(n)
+            if label:
+                wav[n // 2:n // 2 + 400] += 20000 * np.exp(-np.arange(400) / 80)
+            path = L.audio_path(root, task, bag)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            sf.write(str(path), np.clip(wav, -32768, 32767).astype(np.int16), L.SAMPLE_RATE, subtype="PCM_16")
+            start = round(float(times[2 * third]), 6) if label else -1.0
+            rows.append(f"{bag},{label},{start}")
+            types = ([["spill"], ["spill"], ["drop"]][(bag // 2) % 3] if task == "pour" else ["drop"]) if label else []
+            lines.append(json.dumps({"task": task, "bag": bag, "seed": len(lines), "label": label, "phases": phases,
+                                     "failure_types": types, "onset": start if label else None}))
+            counts.setdefault(task, {"0": 0, "1": 0})[str(label)] += 1
+        L.annotation_path(root, task).write_text("\n".join(rows) + "\n")
+    (root / L.EPISODES_FILE).write_text("\n".join(lines) + "\n")
+    (root / L.DATASET_FILE).write_text(json.dumps({"schema_version": L.SCHEMA_VERSION, "generator": "tests",
+                                                   "config": {"size": size, "fps": fps}, "counts": counts}))
+    return root
+
+
+# ---- units ---------------------------------------------------------------------------------------
+
+def test_plan_dedups_and_maps_big_subsets_to_the_whole_split():
+    cfg = T.Table1Config(data=".", out=".", config=TINY, seeds=(0, 1), finonet_modalities=(("audio",), ("rgb",)),
+                         n_train=(5, 20, 50, None), curve_modalities=("rgb",))
+    keys = T.plan(cfg, train_size=20)
+    assert len(keys) == len(set(keys))
+    assert keys[:4] == [T.RunKey("finonet", ("audio",), 0), T.RunKey("finonet", ("audio",), 1),
+                        T.RunKey("finonet", ("rgb",), 0), T.RunKey("finonet", ("rgb",), 1)]
+    assert keys[4:] == [T.RunKey("finonet", ("rgb",), 0, 5), T.RunKey("finonet", ("rgb",), 1, 5)]   # 20, 50 = all
+    rows = T.plan(T.Table1Config(data=".", out=".", config=TINY, seeds=(0,), rows=("pretrained", "vgg"),
+                                 experiments=("ablation",)), train_size=20)
+    assert [k.variant for k in rows] == ["pretrained"] * 3 + ["vgg"] * 4
+    with pytest.raises(ValueError, match="rows must be"):
+        T.Table1Config(data=".", out=".", rows=("resnet",))
+
+
+def test_pour_subsets_count_spills_successes_and_other_failures():
+    preds = [{"task": "pour", "bag": "1", "label": 1, "score": 0.9},     # spill caught
+             {"task": "pour", "bag": "2", "label": 1, "score": 0.2},     # spill missed
+             {"task": "pour", "bag": "3", "label": 1, "score": 0.9},     # drop: left out of spill vs success
+             {"task": "pour", "bag": "4", "label": 0, "score": 0.7},     # false alarm
+             {"task": "pour", "bag": "5", "label": 0, "score": 0.1},
+             {"task": "place", "bag": "1", "label": 1, "score": 0.9}]
+    types = {("pour", "1"): ("spill",), ("pour", "2"): ("spill",), ("pour", "3"): ("drop",)}
+    p = T.pour_subsets(preds, types)
+    assert (p["n_spill"], p["n_success"], p["n_other_failure"]) == (2, 2, 1)
+    assert p["pour"]["n"] == 5 and p["spill_vs_success"]["n"] == 4
+    assert p["spill_recall"] == 0.5 and p["success_false_alarm"] == 0.5
+    assert p["spill_vs_success"]["f1"] == pytest.approx(0.5)
+    assert T.pour_subsets(preds[-1:], types) is None
+
+
+def test_log_drops_a_cut_line_and_formats_mean_std(tmp_path):
+    path = tmp_path / "log.jsonl"
+    T.append_log(path, {"kind": "settings"})
+    with open(path, "a") as f:
+        f.write('{"kind": "ru')
+    assert T.read_log(path) == [{"kind": "settings"}] and path.read_text().endswith("}\n")
+    assert T._fmt([0.5, 0.7]) == "60.0 ± 14.1" and T._fmt([0.5]) == "50.0" and T._fmt([None]) == "-"
+
+
+def test_step_time_table_times_each_row():
+    rows = T.step_time_table(TINY, rows=("pretrained",), steps=1)
+    assert [r["model"] for r in rows] == ["FINO-Net-F-RGB", "FINO-Net-F-RGB-D", "FINO-Net-F-RGB-D-A"]
+    assert all(r["ms_per_step"] > 0 and 0 < r["trainable"] < r["total"] for r in rows)   # frozen but the last convLSTM
+
+
+# ---- end to end ----------------------------------------------------------------------------------
+
+def test_table1_end_to_end_resumes_and_refuses_other_settings(tmp_path):
+    data = make_tiny_dataset(tmp_path / "data")
+    out = tmp_path / "out"
+    cfg = T.Table1Config(data=str(data), out=str(out), config=TINY, seeds=(0, 1), epochs=1, patience=1,
+                         finonet_modalities=(("rgb",),), n_train=(4, None), curve_modalities=("rgb",),
+                         pour_modalities=("rgb",))
+    log = io.StringIO()
+    rep = T.run_table1(cfg, log=log)
+    lines = T.read_log(out / T.LOG)
+    kinds = [e["kind"] for e in lines]
+    assert kinds[:2] == ["settings", "reference"] and kinds.count("run") == 4
+    runs = [e for e in lines if e["kind"] == "run"]
+    # the ablation, pour and the curve's "all" point are the same two runs
+    assert [(e["model_name"], e["key"]["seed"], e["key"]["n_train"]) for e in runs] == [
+        ("FINO-Net-RGB", 0, None), ("FINO-Net-RGB", 1, None), ("FINO-Net-RGB", 0, 4), ("FINO-Net-RGB", 1, 4)]
+    # splits: per task and label 3 train, 1 val, 2 test; the curve's subset holds 4 of the 12 train episodes
+    assert {e["train_n"] for e in runs if e["key"]["n_train"] == 4} == {4}
+    assert {e["train_n"] for e in runs if e["key"]["n_train"] is None} == {12}
+    for e in runs:
+        assert e["overall"]["n"] == 8 and set(e["per_task"]) == {"place", "pour"}
+        assert e["step"]["compute_ms"] > 0 and e["vgg_weights"] is None
+        # pour's 4 test episodes: 2 successes and 2 failures, each a spill or (one in three bags) a drop
+        p = e["pour"]
+        assert p["n_success"] == 2 and p["n_spill"] + p["n_other_failure"] == 2
+    ref = lines[1]
+    assert ref["detector"] == "audio-energy" and ref["n"] == 8 and ref["test"]["pour"]["n_success"] == 2
+    assert set(rep["rows"]) == {"FINO-Net-RGB"} and set(rep["curve"]) == {4, None}
+
+    md = (out / "table1.md").read_text()
+    for text in ("| FINO-Net-RGB | 2 |", "| majority class | - |", "audio-energy (-33 dBFS)", "F1 spill vs success",
+                 "## 3. Learning curve: FINO-Net-RGB vs", "| 4 | 2 |", "| 12 (all) | 2 |", " ± "):
+        assert text in md, text
+    assert (out / "table1.png").stat().st_size > 1000
+
+    # a rerun trains nothing; a run whose line is lost is read back from its folder, with the same figures
+    assert T.run_table1(cfg, log=io.StringIO()) is not None
+    assert len(T.read_log(out / T.LOG)) == len(lines)
+    text = (out / T.LOG).read_text().splitlines()
+    (out / T.LOG).write_text("\n".join(text[:-1]) + "\n")
+    log = io.StringIO()
+    T.run_table1(cfg, log=log)
+    assert "3 already in" in log.getvalue() and "1 to train" in log.getvalue()
+    again = T.read_log(out / T.LOG)[-1]
+    assert again["key"] == json.loads(text[-1])["key"] and again["overall"] == json.loads(text[-1])["overall"]
+
+    with pytest.raises(ValueError, match="epochs: 1 in the log, 2 now"):
+        T.run_table1(T.Table1Config(**{**cfg.__dict__, "epochs": 2}), log=io.StringIO())
+    assert T.main(["report", "--out", str(out)]) == 0
+    assert T.main(["report", "--out", str(tmp_path / "none")]) == 2
