@@ -7,6 +7,12 @@ injected episode's clean twin gets bag n+1, n+2, ... in index order). Workers si
 into the staging area; the main process alone commits (moves into place) and rewrites the
 indexes, so a run killed at any moment and re-run ends with the same files as an
 uninterrupted run.
+
+Memory: a worker keeps one built env (:data:`ENVS_PER_WORKER`; a Baxter env with its camera holds
+~300 MB, five of them pushed a worker past 2.5 GB) and the jobs run in blocks of
+:data:`BLOCK_PER_WORKER` episodes per worker of one task, tasks in turn, so that a worker rebuilds an
+env about once per block. The main process keeps of each episode only what the indexes need (its
+meta record without the audio events, which run to ~0.5 MB of JSON for a pour).
 """
 from __future__ import annotations
 
@@ -30,6 +36,11 @@ LOCK_FILE = ".generate.lock"
 CONTENT_FIELDS = ("tasks", "n", "failure_rate", "modes", "severity", "seed", "robot", "size", "fps", "arm_camera",
                   "twins")
 _TASK_INDEX = {t: i for i, t in enumerate(TASKS)}
+#: Built envs a worker keeps (the least recently used is dropped when it builds another).
+ENVS_PER_WORKER = 1
+#: Consecutive episodes of one task per worker before the next task's turn: an env build (3-10 s) then
+#: costs a worker ~2-5 % of its block of episodes (15-40 s each).
+BLOCK_PER_WORKER = 10
 
 
 def _split(value) -> list[str]:
@@ -196,9 +207,22 @@ def run_job(job: dict, root: str, episode_fn: Optional[Callable], episode_kwargs
     """Simulate one planned episode (and its twin), retrying invalid ones, and stage the bags in ``job['stage']``.
 
     Retry ``k`` uses seed ``episode_seed(..., attempt=k)`` for both the episode and its twin, so
-    the pair always shares its seed. Returns the staged meta records.
+    the pair always shares its seed. Returns the staged meta records as the indexes need them
+    (:func:`~fino_sim.data.writer.index_view`: without the audio events, which stay in the meta file).
+    With the default ``episode_fn`` the process keeps at most :data:`ENVS_PER_WORKER` envs.
     """
-    fn = episode_fn or _default_episode_fn()
+    from .. import rollout
+
+    if episode_fn is not None:
+        staged = _stage_job(job, root, episode_fn, episode_kwargs, max_retries)
+    else:
+        with rollout.env_cache_limit(ENVS_PER_WORKER):
+            staged = _stage_job(job, root, _default_episode_fn(), episode_kwargs, max_retries)
+        rollout.release_memory()     # the episode's frames, freed, leave the process too
+    return [writer.index_view(meta) for meta in staged]
+
+
+def _stage_job(job: dict, root: str, fn: Callable, episode_kwargs: dict, max_retries: int) -> list[dict]:
     task, failure, twin_bag = job["task"], FailureSpec.from_dict(job["failure"]), job["twin_bag"]
     invalid = []
     for attempt in range(max_retries + 1):
@@ -274,7 +298,12 @@ def _check_metas(metas: dict, plans: dict) -> None:
 
 
 def _jobs(config: GenerateConfig, metas: dict) -> tuple[list[dict], dict]:
-    """Jobs for every plan with a missing bag (interleaved across tasks), and {(task, bag): plan-with-role}."""
+    """Jobs for every plan with a missing bag, and {(task, bag): plan-with-role}.
+
+    The jobs come in blocks of ``BLOCK_PER_WORKER * workers`` consecutive indices of one task, the
+    tasks in turn (one block of each, then the next block of each), so that a worker holding one env
+    rebuilds it about once per block, and a stopped run has covered every task to within a block.
+    """
     per_task = {t: plan_task(config, t) for t in config.tasks}
     bags, jobs = {}, []
     for t, plans in per_task.items():
@@ -282,14 +311,16 @@ def _jobs(config: GenerateConfig, metas: dict) -> tuple[list[dict], dict]:
             bags[(t, p["bag"])] = {**p, "role": "injected" if p["failure"] else "plain"}
             if p["twin_bag"] is not None:
                 bags[(t, p["twin_bag"])] = {**p, "role": "clean"}
-    for index in range(config.n):
-        for t in config.tasks:
-            p = per_task[t][index]
-            stage = [b for b in (p["bag"], p["twin_bag"]) if b is not None and (t, b) not in metas]
-            if stage:
-                retry = [episode_seed(config, t, index, k) for k in range(1, config.max_retries + 1)]
-                jobs.append({**p, "failure": None if p["failure"] is None else p["failure"].to_dict(),
-                             "stage": stage, "retry_seeds": retry})
+    block = BLOCK_PER_WORKER * max(config.workers, 1)
+    order = [(t, i) for start in range(0, config.n, block) for t in config.tasks
+             for i in range(start, min(start + block, config.n))]
+    for t, index in order:
+        p = per_task[t][index]
+        stage = [b for b in (p["bag"], p["twin_bag"]) if b is not None and (t, b) not in metas]
+        if stage:
+            retry = [episode_seed(config, t, index, k) for k in range(1, config.max_retries + 1)]
+            jobs.append({**p, "failure": None if p["failure"] is None else p["failure"].to_dict(),
+                         "stage": stage, "retry_seeds": retry})
     return jobs, bags
 
 
@@ -320,7 +351,7 @@ def generate(config: GenerateConfig, episode_fn: Optional[Callable] = None, prog
 def _generate_locked(config, root, episode_fn, progress, t0, backend: Backend) -> dict:
     info = _check_existing(root, config)
     writer.clear_staging(root)
-    metas = writer.load_metas(root, config.tasks)
+    metas = {k: writer.index_view(m) for k, m in writer.load_metas(root, config.tasks).items()}
     jobs, bags = _jobs(config, metas)
     _check_metas(metas, bags)
     writer.remove_partial(root, config.tasks)

@@ -297,6 +297,16 @@ def load_metas(root, actions: Iterable[str] = layout.ACTIONS) -> dict[tuple[str,
 
 
 # ----------------------------------------------------------------------------- indexes
+#: Fields of a meta record that no index reads: left out of :func:`index_view`.
+_NOT_INDEXED = ("audio_events",)
+
+
+def index_view(meta: Mapping[str, Any]) -> dict:
+    """The part of a meta record the indexes are built from (:func:`write_indexes`): all but the audio
+    events, which a pour fills with thousands of bead clicks (~0.5 MB of JSON) and stay in the meta file."""
+    return {k: v for k, v in meta.items() if k not in _NOT_INDEXED}
+
+
 def episode_record(meta: Mapping[str, Any]) -> dict:
     """One ``episodes.jsonl`` line: the per-episode facts, without the event lists."""
     extra = meta.get("extra") or {}
