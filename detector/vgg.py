@@ -79,7 +79,8 @@ class VGG16(nn.Module):
             if v == "M":
                 layers.append(nn.MaxPool2d(kernel_size=2, stride=2))
             else:
-                conv = nn.Conv2d(c, v, kernel_size=3, padding=1)
+                # skip_init: no default init to draw and then overwrite (VGG16 holds 14.7 M weights)
+                conv = nn.utils.skip_init(nn.Conv2d, c, v, kernel_size=3, padding=1)
                 nn.init.kaiming_normal_(conv.weight, mode="fan_out", nonlinearity="relu", generator=generator)
                 nn.init.zeros_(conv.bias)
                 layers += [conv, nn.ReLU(inplace=True)]
@@ -94,7 +95,7 @@ def random_vgg16_state(seed: int) -> "OrderedDict[str, torch.Tensor]":
     """The convolution weights of a randomly initialized VGG16 (torchvision's init, drawn from ``seed``):
     what the pretrained and vgg variants start from when no weights file is given."""
     g = torch.Generator().manual_seed(int(seed))
-    return OrderedDict((k, v.detach().clone()) for k, v in VGG16(3, generator=g).state_dict().items())
+    return OrderedDict((k, v.detach()) for k, v in VGG16(3, generator=g).state_dict().items())
 
 
 def check_vgg16_state(state, where: str = "VGG16 state dict") -> "OrderedDict[str, torch.Tensor]":
@@ -206,11 +207,13 @@ def _init_vision_branch(branch: nn.Module, prefix: str, state: dict, channels: S
                 report.default.append((name, f"VGG16 has {len(BLOCKS)} blocks"))
                 continue
             src = f"features.{BLOCKS[b][j]}"
-            w = state[f"{src}.weight"]
+            w, label = state[f"{src}.weight"], src
             if b == 0 and j == 0:
                 w = adapt_input(w, channels)
+                label = {("rgb",): src, ("depth",): f"RGB mean of {src}"}.get(
+                    tuple(channels), f"{src} adapted to {'+'.join(channels)}")
             _slice_copy(conv, w, state[f"{src}.bias"], slice(0, conv.out_channels), conv.in_channels, name,
-                        src, report)
+                        label, report)
         cell = block.lstm.cell
         name = f"{p}.lstm.cell.gates.weight[g, input]"
         if b + 1 >= len(BLOCKS):
