@@ -59,14 +59,16 @@ def test_fused_size_follows_the_config():
 
 
 def test_paper_parameter_count():
-    model = FinoNet(FinoNetConfig.paper())
+    with torch.device("meta"):      # shapes without storage: the 79 M weights are counted, never allocated or drawn
+        model = FinoNet(FinoNetConfig.paper())
     n = sum(p.numel() for p in model.parameters())
     parts = model.branch_parameters()
     assert abs(n - 79.0e6) / 79.0e6 < 0.01, n
     assert abs(parts["vision"] - 3.21e6) / 3.21e6 < 0.01, parts
     assert abs(parts["audio"] - 0.17e6) / 0.17e6 < 0.02, parts     # 0.17 M is given to two digits
     assert abs(model.fusion[0].weight.numel() + model.fusion[0].bias.numel() - 75.6e6) / 75.6e6 < 0.01
-    small = FinoNet(FinoNetConfig.small())
+    with torch.device("meta"):
+        small = FinoNet(FinoNetConfig.small())
     assert sum(p.numel() for p in small.parameters()) < 1e6
 
 
@@ -128,13 +130,18 @@ def test_config_validation(field, value, match):
 
 
 def test_tiny_batch_overfits_to_near_zero_loss():
+    """Every branch learns: 4 clips of 2 frames (one convLSTM step after the first) are fitted exactly.
+
+    The loss falls below 0.01 by step 10-17 (seeds 0-5 measured); 60 steps leave the batch-norm running statistics
+    time to follow, so the eval-mode loss is as low.
+    """
     torch.manual_seed(0)
-    cfg = replace(TINY, dropout=0.0)
+    cfg = replace(TINY, dropout=0.0, n_first=1, n_last=1)
     model = FinoNet(cfg)
     x = _inputs(cfg, b=4, seed=3)
     y = torch.tensor([0, 1, 1, 0])
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
-    for _ in range(150):
+    for _ in range(60):
         opt.zero_grad()
         loss = nn.functional.cross_entropy(model(**x), y)
         loss.backward()

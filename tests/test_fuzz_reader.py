@@ -2,9 +2,11 @@
 (never an error from deep inside numpy / PIL / tifffile / libsndfile), and on_error="skip" must leave
 the bag out and report it."""
 import json
+import os
 import shutil
 import warnings
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -18,6 +20,10 @@ from fino_sim.data.reader import DatasetError, FailureDataset, SkippedBagsWarnin
 
 TASK, BAG, FRAME = "place", "1", L.frame_name(3)      # the generated-like bag most cases corrupt
 FRAME2 = L.frame_name(2)
+# The generated-like template's bags hold 11 frames at 10 fps (1.0 s; the fixture's phases need at least 9), fewer
+# than the fixture's default 16, as every case reads the whole dataset twice. A failure's start is 0.8 x 1.0 s.
+GEN_FRAMES = 11
+ROW1 = "\n1_0,1,0.8"                                   # place/1's annotation row (seed 0, a failure)
 
 
 def png(root, frame=FRAME, task=TASK, bag=BAG) -> Path:
@@ -151,12 +157,12 @@ CASES = {
     "annotation_not_text": ("gen", lambda r: write(ann(r), b"name,label\n\xff\xfe,1\n"), None),
     "label_out_of_range": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,", "\n1_0,2,"), "place/1"),
     "label_word": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,", "\n1_0,fail,"), "place/1"),
-    "start_not_numeric": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,1.2", "\n1_0,1,soon"), "place/1"),
-    "row_too_short": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,1.2", "\n1_0,1"), "place/1"),
+    "start_not_numeric": ("gen", lambda r: replace_text(ann(r), ROW1, "\n1_0,1,soon"), "place/1"),
+    "row_too_short": ("gen", lambda r: replace_text(ann(r), ROW1, "\n1_0,1"), "place/1"),
     "row_duplicated": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n1,0,-1\n2_1,0,"), "place/1"),
     "row_without_bag": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n9_5,1,0.5\n2_1,0,")
                         and L.rgb_dir(r, TASK, "9"), "place/9"),
-    "bag_without_row": ("gen", lambda r: replace_text(ann(r), "\n1_0,1,1.2", "") and L.rgb_dir(r, TASK, BAG),
+    "bag_without_row": ("gen", lambda r: replace_text(ann(r), ROW1, "") and L.rgb_dir(r, TASK, BAG),
                         "place/1"),
     "row_duplicated_by_suffix": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n1_9,0,-1\n2_1,0,"), "place/1"),
     "row_name_suffix_empty": ("gen", lambda r: replace_text(ann(r), "\n2_1,0,", "\n7_,0,-1\n2_1,0,"), "place/line 3"),
@@ -183,30 +189,87 @@ CASES = {
 @pytest.fixture(scope="module")
 def templates(tmp_path_factory):
     base = tmp_path_factory.mktemp("fuzz")
-    return {"gen": make_generated_like_fixture(base / "gen"), "real": make_real_fixture(base / "real", n_frames=9)}
+    return {"gen": make_generated_like_fixture(base / "gen", n_frames=GEN_FRAMES),
+            "real": make_real_fixture(base / "real", n_frames=9)}
+
+
+def _listing(root: Path) -> dict[str, Optional[tuple[int, int]]]:
+    """Every path under ``root``, relative, -> (size, mtime in ns) of a file, None for a folder."""
+    out, todo = {}, [""]
+    while todo:
+        rel = todo.pop()
+        with os.scandir(os.path.join(root, rel)) as entries:
+            for e in entries:
+                path = os.path.join(rel, e.name)
+                if e.is_dir(follow_symlinks=False):
+                    out[path] = None
+                    todo.append(path)
+                else:
+                    st = e.stat(follow_symlinks=False)
+                    out[path] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+def _restore(template: Path, work: Path) -> None:
+    """Make ``work`` (a copy of ``template``) hold the template's files again, copying back only what differs.
+
+    What the template lacks goes; each template file that is missing, or whose size or mtime differs (copy2 keeps
+    both, and writing a file sets its mtime to the time of writing), is copied back.
+    """
+    ours, theirs = _listing(template), _listing(work)
+    for rel in sorted(theirs, reverse=True):                         # deepest first
+        if rel not in ours or (ours[rel] is None) != (theirs[rel] is None):
+            path = work / rel
+            if path.exists():
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
+    for rel, stat in sorted(ours.items()):                           # folders before what they hold
+        if stat is None:
+            (work / rel).mkdir(exist_ok=True)
+        elif theirs.get(rel) != stat:
+            shutil.copy2(template / rel, work / rel)
 
 
 def test_the_cases_are_at_least_30_different_corruptions(templates, tmp_path):
-    """Each case changes its template's files, and no two cases leave the same files behind."""
+    """Each case changes its template's files, and no two cases leave the same files behind.
+
+    The cases run in turn on one copy of each template, restored (and checked to be the template again) after each.
+    """
     import hashlib
 
-    def tree(root: Path) -> str:
+    def sha(data: bytes) -> bytes:
+        return hashlib.sha256(data).digest()
+
+    # the templates' files: (size, mtime in ns) -> content hash, by path; a copied file with the template's size
+    # and mtime holds the template's bytes (see _restore), so only the others need reading
+    known = {kind: {rel: (stat, sha((t.root / rel).read_bytes())) for rel, stat in _listing(t.root).items() if stat}
+             for kind, t in templates.items()}
+
+    def tree(root: Path, kind: str) -> str:
         h = hashlib.sha256()
-        for f in sorted(root.rglob("*")):       # folders count too: a frame replaced by a folder is a corruption
-            h.update(str(f.relative_to(root)).encode() + b"\0" + (f.read_bytes() if f.is_file() else b"/\0"))
+        for rel, stat in sorted(_listing(root).items()):   # folders count too: a frame replaced by a folder is one
+            if stat is None:
+                content = b"/"
+            else:
+                was = known[kind].get(rel)
+                content = was[1] if was and was[0] == stat else sha((root / rel).read_bytes())
+            h.update(rel.encode() + b"\0" + content + b"\0")
         return h.hexdigest()
 
-    pristine = {kind: tree(t.root) for kind, t in templates.items()}
+    pristine = {kind: tree(t.root, kind) for kind, t in templates.items()}
+    work = {kind: tmp_path / kind for kind in templates}
+    for kind, t in templates.items():
+        shutil.copytree(t.root, work[kind])
     by_result = {}
     for case in sorted(CASES):
         kind, corrupt, _ = CASES[case]
-        root = tmp_path / case
-        shutil.copytree(templates[kind].root, root)
+        root = work[kind]
+        assert tree(root, kind) == pristine[kind], f"the copy was not restored before {case}"
         corrupt(root)
-        digest = tree(root)
+        digest = tree(root, kind)
         assert digest != pristine[kind], f"{case} leaves the dataset unchanged"
         assert digest not in by_result, f"{case} corrupts the dataset exactly as {by_result[digest]} does"
         by_result[digest] = case
+        _restore(templates[kind].root, root)
     assert len(by_result) >= 30
 
 

@@ -99,13 +99,26 @@ def _same_result(a, b):
     assert a["best_epoch"] == b["best_epoch"] and a["epochs_run"] == b["epochs_run"]
 
 
-def test_train_writes_its_outputs_and_scores_test_with_the_best_checkpoint(data, tmp_path):
-    res = run(_opts(data, tmp_path / "run", epochs=4))
-    out = tmp_path / "run"
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+@pytest.fixture(scope="module")
+def whole(data, tmp_path_factory):
+    """One uninterrupted 3-epoch run with the default options (result, folder), read by every test that needs one.
+
+    The tests only read its folder; ``test_run_folder_guards`` checks that refused runs leave it untouched.
+    """
+    out = tmp_path_factory.mktemp("whole") / "run"
+    return run(_opts(data, out)), out
+
+
+def test_train_writes_its_outputs_and_scores_test_with_the_best_checkpoint(data, whole):
+    res, out = whole
     assert sorted(p.name for p in out.iterdir()) == ["best.pt", "last.pt", "metrics.json", "train_log.jsonl"]
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(res))
     log = _strip(out / "train_log.jsonl")
-    assert [e["epoch"] for e in log] == [1, 2, 3, 4] and res["epochs_run"] == 4
+    assert [e["epoch"] for e in log] == [1, 2, 3] and res["epochs_run"] == 3
     best = max(log, key=lambda e: (e["val_f1"], -e["val_loss"]))
     assert res["best_epoch"] == best["epoch"] and [e["epoch"] for e in log if e["best"]][-1] == best["epoch"]
     assert res["splits"]["train"]["n"] == 12 and res["splits"]["val"]["n"] == 4 and res["splits"]["test"]["n"] == 8
@@ -120,16 +133,18 @@ def test_train_writes_its_outputs_and_scores_test_with_the_best_checkpoint(data,
     assert evaluate(model, test)["overall"] == res["test"]["overall"]
 
 
-def test_same_seed_same_metrics(data, tmp_path):
-    a = run(_opts(data, tmp_path / "a"))
+def test_same_seed_same_metrics(data, whole, tmp_path):
+    a, a_out = whole
     b = run(_opts(data, tmp_path / "b"))
     _same_result(a, b)
-    assert _strip(tmp_path / "a" / "train_log.jsonl") == _strip(tmp_path / "b" / "train_log.jsonl")
+    assert _strip(a_out / "train_log.jsonl") == _strip(tmp_path / "b" / "train_log.jsonl")
 
 
 @pytest.mark.parametrize("checkpoint_every", [0, 1])
-def test_resume_after_a_kill_mid_epoch_gives_the_same_metrics(data, tmp_path, checkpoint_every):
-    whole = run(_opts(data, tmp_path / "whole", checkpoint_every=checkpoint_every))
+def test_resume_after_a_kill_mid_epoch_gives_the_same_metrics(data, whole, tmp_path, checkpoint_every):
+    """The uninterrupted run saved at epoch ends only; checkpoint_every is one of the options a run may change on
+    resume (``RESUMABLE_CHANGES``), so the mid-epoch saves must not change what a run learns either."""
+    whole, whole_out = whole
 
     def kill(epoch, batch):
         if (epoch, batch) == (1, 2):       # epoch 2 (0-based 1) of 3 batches, after its second step
@@ -142,17 +157,19 @@ def test_resume_after_a_kill_mid_epoch_gives_the_same_metrics(data, tmp_path, ch
     assert (ts["epoch"], ts["batch"]) == ((1, 2) if checkpoint_every else (1, 0))
     resumed = run(_opts(data, tmp_path / "cut", checkpoint_every=checkpoint_every, resume=True))
     _same_result(whole, resumed)
-    assert _strip(tmp_path / "whole" / "train_log.jsonl") == _strip(tmp_path / "cut" / "train_log.jsonl")
+    assert _strip(whole_out / "train_log.jsonl") == _strip(tmp_path / "cut" / "train_log.jsonl")
     again = run(_opts(data, tmp_path / "cut", resume=True))       # a finished run: its metrics, nothing re-run
     _same_result(whole, again)
 
 
-def test_run_folder_guards(data, tmp_path):
-    run(_opts(data, tmp_path / "r", epochs=1))
+def test_run_folder_guards(data, whole):
+    _, out = whole
+    before = _files(out)
     with pytest.raises(ValueError, match="already holds a run.*--resume"):
-        run(_opts(data, tmp_path / "r", epochs=1))
+        run(_opts(data, out))
     with pytest.raises(ValueError, match=r"other options \(seed: 0 then, 1 now\)"):
-        run(_opts(data, tmp_path / "r", epochs=1, seed=1, resume=True))
+        run(_opts(data, out, seed=1, resume=True))
+    assert _files(out) == before                     # a refused run writes nothing
 
 
 def test_early_stopping_stops_after_patience_epochs(data, tmp_path):
@@ -249,11 +266,11 @@ def real(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def sim_checkpoints(data, tmp_path_factory):
+def sim_checkpoints(data, whole, tmp_path_factory):
+    """Checkpoints trained on the generate-like data: every modality (the shared run's) and vision only."""
     out = tmp_path_factory.mktemp("sim")
-    run(_opts(data, out / "all", epochs=1))
     run(_opts(data, out / "vision", epochs=1, modalities=("rgb", "depth")))
-    return out / "all" / "best.pt", out / "vision" / "best.pt"
+    return whole[1] / "best.pt", out / "vision" / "best.pt"
 
 
 def test_finetune_on_the_real_layout_keeps_only_bags_with_every_needed_modality(real, sim_checkpoints, tmp_path):
