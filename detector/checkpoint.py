@@ -178,8 +178,10 @@ def load_checkpoint(path, map_location="cpu", config: Optional[FinoNetConfig] = 
         raise CheckpointError(str(e) if str(e).startswith(where) else f"{where}: {e}") from None
     mods = tuple(ckpt["modalities"])
     if config is not None:
-        a, b = stored.to_dict(), config.to_dict()
-        diffs = [f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in a if a[k] != b[k]]
+        # every field, also those to_dict leaves out at their defaults (variant, vgg_lstm)
+        names = [f.name for f in fields(FinoNetConfig)]
+        diffs = [f"{k}: checkpoint {getattr(stored, k)!r}, expected {getattr(config, k)!r}"
+                 for k in names if getattr(stored, k) != getattr(config, k)]
         if diffs:
             raise CheckpointError(f"{where} has another config: " + "; ".join(diffs))
     if modalities is not None:

@@ -264,3 +264,16 @@ def test_cli_trains_a_pretrained_variant_with_random_vgg_weights(tmp_path, capsy
                "--variant", "vgg", "--vgg-weights", str(tmp_path / "none.pth")]
     assert main(missing) == 2
     assert "none.pth does not exist" in capsys.readouterr().err
+
+
+def test_expected_variant_differs_from_a_finonet_checkpoint(tmp_path):
+    """A variant left out of the stored config dict (its default) still counts in the expected-config check."""
+    from dataclasses import replace
+
+    from detector.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+    from detector.model import FinoNet, FinoNetConfig
+
+    cfg = FinoNetConfig.small()
+    path = save_checkpoint(tmp_path / "m.pt", FinoNet(cfg, ("rgb",)))
+    with pytest.raises(CheckpointError, match=r"variant: checkpoint 'finonet', expected 'vgg'"):
+        load_checkpoint(path, config=replace(cfg, variant="vgg"))
