@@ -1,7 +1,9 @@
 """The Ray backend (fino_sim/jobs_ray.py): same dataset as the local backend, a killed worker is retried, clear errors.
 
-``ray`` is imported at module level on purpose: with the ``ray`` extra missing these tests fail, they
-do not skip. One local Ray instance (2 CPUs) serves the module; the CLI tests start their own.
+``ray`` is imported by the module's Ray fixture and by the code under test, never skipped over: with the ``ray``
+extra missing these tests fail, they do not skip. It is not imported at module level, so that collecting this
+module (every session does, ``-m "not sim"`` too, which runs none of these tests) does not load Ray.
+One local Ray instance (2 CPUs) serves the module; the CLI tests start their own.
 """
 from __future__ import annotations
 
@@ -15,7 +17,6 @@ import sys
 from pathlib import Path
 
 import pytest
-import ray
 from fake_producer import assert_dataset_readable, dataset_snapshot
 
 from fino_sim.data import layout, writer
@@ -36,6 +37,9 @@ TARGET = ("push", 1)
 @pytest.fixture(scope="module")
 def ray_instance():
     """A 2-CPU Ray instance for the module; its workers can import this module and tests/fake_producer.py."""
+    # a missing ray extra: an error in every test using this fixture
+    import ray
+
     path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH", "")) if p)
     ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20,
              runtime_env={"env_vars": {"PYTHONPATH": path}})
