@@ -101,6 +101,12 @@ def fake_data(tmp_path_factory) -> Path:
     return _generate(tmp_path_factory.mktemp("evalfake") / "data")
 
 
+@pytest.fixture(scope="module")
+def real_data(tmp_path_factory) -> Path:
+    """make_real_fixture's FAILURE-like dataset (pour/12 has no WAV), read by the tests, never changed."""
+    return make_real_fixture(tmp_path_factory.mktemp("evalreal") / "real").root
+
+
 FAST = EvalConfig(online_steps=5, samplings=3, faults="all")
 
 
@@ -155,12 +161,11 @@ def test_loader_truth_matches_what_was_generated(fake_data):
     np.testing.assert_array_equal(load_episode(fake_data, "place", 1)[0].audio * 32768, pcm.astype(np.float32))
 
 
-def test_loader_on_real_layout_has_no_onset_and_no_audio_where_the_wav_is_missing(tmp_path):
-    make_real_fixture(tmp_path / "real")
-    obs, truth = load_episode(tmp_path / "real", "pour", 12)
+def test_loader_on_real_layout_has_no_onset_and_no_audio_where_the_wav_is_missing(real_data):
+    obs, truth = load_episode(real_data, "pour", 12)
     assert obs.audio is None and obs.rgb.shape == (18, 480, 640, 3)
     assert truth.label == 1 and truth.onset is None and truth.failure_types is None and not truth.generated
-    obs, truth = load_episode(tmp_path / "real", "push", 4)
+    obs, truth = load_episode(real_data, "push", 4)
     assert obs.audio is not None and truth.label == 0
 
 
@@ -443,14 +448,15 @@ def test_bad_detector_output_names_the_episode_and_the_report_is_still_written(f
     assert message in report["failed"][0]["error"] and errors == [report["failed"][0]["error"]]
     assert "place/3" not in {e["episode"] for e in report["episodes"]}
     assert report["counts"]["scored"] == report["data"]["episodes_indexed"] - 1
-    written = write_report(report, tmp_path / "out")
+    # the plots of a report with a failed episode are drawn once; the three ways of failing give the same report
+    written = write_report(report, tmp_path / "out", plots=how == "raise")
+    assert ("confusion" in written) == (how == "raise")
     md = written["md"].read_text()
     assert "## Failed episodes" in md and "| place/3 | detector |" in md and report["metrics"] is not None
 
 
-def test_real_data_skips_delay_with_the_reason(tmp_path):
-    make_real_fixture(tmp_path / "real")
-    report = evaluate("always-failure", tmp_path / "real", EvalConfig(online_steps=2, samplings=1, faults="audio_off"))
+def test_real_data_skips_delay_with_the_reason(real_data, tmp_path):
+    report = evaluate("always-failure", real_data, EvalConfig(online_steps=2, samplings=1, faults="audio_off"))
     assert (
         not report["delay"]["available"] and "no" in report["delay"]["reason"] and "onset" in report["delay"]["reason"]
     )
