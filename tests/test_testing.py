@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 from pathlib import Path
 
 import pytest
@@ -46,9 +47,19 @@ class EvenSeed:
         return 0.9 if int(obs.rgb[0, -1, -1, 2]) % 2 == 0 else 0.2
 
 
+def _stub_plot_audio(audio, sample_rate, events, path, title=None, onset=None):
+    """Stands for fino_sim.sensors.audio_plot.plot_audio (a matplotlib figure, about a second each): a stub PNG."""
+    Path(path).write_bytes(b"png")
+    return Path(path)
+
+
 @pytest.fixture
 def fake_sim(monkeypatch):
-    """The fake producer in place of the simulator; ``calls`` counts the episodes it made."""
+    """The fake producer in place of the simulator; ``calls`` counts the episodes it made.
+
+    A failed check draws a GIF of each episode it names; the GIFs are real, their audio plots are stubs (the real
+    plot is drawn by tests/test_cli.py's ``show`` test).
+    """
     calls = []
 
     def counted(task, seed, **kwargs):
@@ -56,6 +67,9 @@ def fake_sim(monkeypatch):
         return fake_episode(task, seed, **kwargs)
 
     monkeypatch.setattr(gen, "_default_episode_fn", lambda: counted)
+    stub = types.ModuleType("fino_sim.sensors.audio_plot")
+    stub.plot_audio = _stub_plot_audio
+    monkeypatch.setitem(sys.modules, "fino_sim.sensors.audio_plot", stub)
     return calls
 
 
