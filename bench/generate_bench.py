@@ -177,6 +177,7 @@ class StateRecorder:
         with CLOCK.section("bench"):
             self.start = _get_state(m, d, PHYS_SPEC)
         inner = scene.substep_hook
+        inner = getattr(inner, "bench_inner", inner)   # an env that keeps its hook across resets: wrap it once
 
         def hook():
             if inner is not None:
@@ -185,6 +186,7 @@ class StateRecorder:
                 self.phys.append(_get_state(m, d, PHYS_SPEC))
                 self.user.append(_get_state(m, d, USER_SPEC))
 
+        hook.bench_inner = inner
         scene.substep_hook = hook
 
     def control_step(self) -> None:

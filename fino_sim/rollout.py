@@ -83,9 +83,10 @@ def _shrink_cache(n: int, opts: tuple) -> None:
 _KEPT_TRACEBACKS = (("OpenGL._dispatch", "_IMPORT_ERROR"),)
 
 
-def release_memory() -> None:
+def release_memory(collect: bool = True) -> None:
     """Free what the process no longer uses: kept tracebacks cut, garbage cycles collected (robosuite envs
-    are full of them), free heap pages handed back to the OS.
+    are full of them; ``collect=False`` skips this full collection, 0.2-0.6 s with an env built), free heap
+    pages handed back to the OS.
 
     glibc keeps freed small blocks in the process, so a freed env or episode would otherwise still count in
     its resident memory; ``malloc_trim`` returns them (a no-op elsewhere).
@@ -94,7 +95,8 @@ def release_memory() -> None:
         error = getattr(sys.modules.get(module), name, None)
         if isinstance(error, BaseException):
             error.__traceback__ = None
-    gc.collect()
+    if collect:
+        gc.collect()
     try:
         import ctypes
 

@@ -218,7 +218,7 @@ def run_job(job: dict, root: str, episode_fn: Optional[Callable], episode_kwargs
     else:
         with rollout.env_cache_limit(ENVS_PER_WORKER):
             staged = _stage_job(job, root, _default_episode_fn(), episode_kwargs, max_retries)
-        rollout.release_memory()     # the episode's frames, freed, leave the process too
+        rollout.release_memory(collect=False)   # the episode's frames (freed by now) leave the process too
     return [writer.index_view(meta) for meta in staged]
 
 
