@@ -46,6 +46,29 @@ except ImportError:  # pragma: no cover
     _sosfilt = None
 
 
+# sin and cos to full double precision without a libm call per sample: a 4096-entry table and the
+# Taylor series of the remainder (|r| <= pi/4096: the first omitted terms are below 1e-21)
+_SINCOS_N = 4096
+_SINCOS_STEP = 2 * np.pi / _SINCOS_N
+_SIN_TABLE = np.sin(np.arange(_SINCOS_N) * _SINCOS_STEP)
+_COS_TABLE = np.cos(np.arange(_SINCOS_N) * _SINCOS_STEP)
+
+
+def sincos(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(sin(x), cos(x))`` to a few ulp plus the rounding of ``x`` itself (|x| * 1e-16), 2-3x faster
+    than ``np.sin`` and ``np.cos``: x = k * 2 pi / 4096 + r, the first part's sin/cos tabulated, the
+    second's from their series."""
+    t = x * (1.0 / _SINCOS_STEP)
+    k = np.rint(t)
+    r = (t - k) * _SINCOS_STEP
+    i = k.astype(np.int64) & (_SINCOS_N - 1)
+    r2 = r * r
+    sr = r * (1.0 + r2 * (r2 * (1.0 / 120.0) - 1.0 / 6.0))
+    cr = 1.0 + r2 * (r2 * (1.0 / 24.0) - 0.5)
+    st, ct = _SIN_TABLE.take(i), _COS_TABLE.take(i)
+    return st * cr + ct * sr, ct * cr - st * sr
+
+
 class Filter:
     """``sosfilt`` with its state carried, output scaled by ``scale``."""
 
@@ -159,24 +182,80 @@ def room_ir(rng: np.random.Generator, fs: int, rt60: float, drr_db: float, dist:
 
 
 class Convolver:
-    """Uniformly partitioned overlap-save convolution (partition = frame): zero latency, tail carried."""
+    """Zero-latency partitioned convolution with its state carried, computed a block of frames at a time.
 
-    def __init__(self, h: np.ndarray, frame: int):
-        n_parts = -(-len(h) // frame)
-        parts = np.zeros((n_parts, frame))
-        parts.flat[:len(h)] = h
-        self.frame, self.n_parts = frame, n_parts
-        self.spectra_reversed = np.fft.rfft(parts, 2 * frame, axis=1)[::-1].copy()
-        # frequency-domain delay line, stored twice so that the last n_parts inputs are one slice
-        self.fdl = np.zeros((2 * n_parts, frame + 1), complex)
-        self.prev = np.zeros(frame)
-        self.pos = 0
+    Two partition sizes (Gardner's non-uniform scheme, overlap-save): the response's first
+    ``head`` frames in partitions of one frame, computed per frame; the rest (the tail) in
+    partitions of ``head`` frames, computed once per ``head`` frames on a fixed grid from inputs
+    already complete (the tail starts ``head`` frames late). ``conv(x)`` convolves one frame,
+    ``conv.frames(X)`` consecutive frames (rows) in one pass; every output frame is the same
+    numbers whatever the grouping (sums in partition order, one frequency bin after another).
+    """
+
+    def __init__(self, h: np.ndarray, frame: int, head: int = 8):
+        if not (isinstance(head, int) and head >= 1):
+            raise ValueError(f"Convolver: head must be an int >= 1 frames, got {head!r}")
+        h = np.asarray(h, np.float64)
+        F, L = frame, head
+        self.frame, self.head = F, L
+        hh = np.zeros(L * F)
+        hh[:min(len(h), L * F)] = h[:L * F]
+        self.head_spectra = np.fft.rfft(hh.reshape(L, F), 2 * F, axis=1)[::-1].copy()  # last partition first
+        tail = h[L * F:]
+        self.n_tail = -(-len(tail) // (L * F))
+        tp = np.zeros((self.n_tail, L * F))
+        tp.flat[:len(tail)] = tail
+        self.tail_spectra = np.fft.rfft(tp, 2 * L * F, axis=1)[::-1].copy()
+        self.j = 0                                             # frames convolved so far
+        self.prev = np.zeros(F)                                # the previous input frame
+        self.history = np.zeros((L - 1, F + 1), complex)       # spectra of the last L - 1 input frames
+        self.block_in = np.zeros(2 * L * F)                    # the last two input blocks (the current one filling)
+        # spectra of the complete input blocks, stored twice so that the last n_tail are one slice
+        self.tail_fdl = np.zeros((2 * self.n_tail, L * F + 1), complex)
+        self.tail_pos = 0
+        self.tail_out = np.zeros(L * F)                        # the tail's output over the current block
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        X = np.fft.rfft(np.concatenate([self.prev, x]))
-        self.prev = x
-        p = self.pos
-        self.fdl[p] = self.fdl[p + self.n_parts] = X
-        self.pos = (p + 1) % self.n_parts
-        Y = np.einsum("kb,kb->b", self.fdl[p + 1:p + self.n_parts + 1], self.spectra_reversed)
-        return np.fft.irfft(Y, 2 * self.frame)[self.frame:]
+        return self.frames(np.asarray(x, np.float64)[None])[0]
+
+    def frames(self, x: np.ndarray) -> np.ndarray:
+        """Output frames for the input frames ``x`` (shape (frames, frame))."""
+        F, L = self.frame, self.head
+        out = self._head(x)
+        i = 0
+        while i < len(x) and self.n_tail:  # the tail, block by block
+            pos = self.j % L
+            if pos == 0:
+                self._tail_block()
+            n = min(L - pos, len(x) - i)
+            out[i:i + n] += self.tail_out[pos * F:(pos + n) * F].reshape(n, F)
+            self.block_in[(L + pos) * F:(L + pos + n) * F] = x[i:i + n].ravel()
+            self.j += n
+            i += n
+        return out
+
+    def _head(self, x: np.ndarray) -> np.ndarray:
+        F, m = self.frame, len(x)
+        flat = np.concatenate([self.prev, x.ravel()])
+        self.prev = flat[-F:].copy()
+        X = np.fft.rfft(np.concatenate([flat[:-F].reshape(m, F), flat[F:].reshape(m, F)], axis=1), axis=1)
+        spectra = np.concatenate([self.history, X])
+        # frame j: spectra[j + k] times partition L - 1 - k, summed in k order (a window view, no copy)
+        st = spectra.strides
+        win = np.ndarray((m, self.head, F + 1), complex, buffer=spectra, strides=(st[0], st[0], st[1]))
+        Y = np.einsum("jkb,kb->jb", win, self.head_spectra)
+        self.history = spectra[m:].copy()
+        return np.fft.irfft(Y, 2 * F, axis=1)[:, F:]
+
+    def _tail_block(self) -> None:
+        """At a block boundary: take in the block just completed, compute the tail over the next one."""
+        B, n = self.head * self.frame, self.n_tail
+        if self.j:
+            p = self.tail_pos
+            self.tail_fdl[p] = self.tail_fdl[p + n] = np.fft.rfft(self.block_in)
+            self.tail_pos = (p + 1) % n
+            self.block_in[:B] = self.block_in[B:]
+            self.block_in[B:] = 0.0
+        p = self.tail_pos
+        Y = np.einsum("kb,kb->b", self.tail_fdl[p:p + n], self.tail_spectra)
+        self.tail_out = np.fft.irfft(Y, 2 * B)[B:]

@@ -88,7 +88,8 @@ class AudioStream:
         self.latency: Optional[int] = None
         self._slide_scan: tuple = (None, 0)
         self.robot_buf = np.zeros(self.block)
-        self.frames: list[np.ndarray] = []
+        self.signal = np.zeros(0)   # the frames computed so far (capacity grows by doubling)
+        self.n_frames = 0
         self.n_emitted = 0
         self.n_clock = 0
         self.logs = (None, None)
@@ -113,8 +114,8 @@ class AudioStream:
 
     def _deliver(self, k: int) -> np.ndarray:
         n_frames = -(-k // self.frame)
-        if n_frames > len(self.frames):
-            self._render(*self.logs, len(self.frames), n_frames)
+        if n_frames > self.n_frames:
+            self._render(*self.logs, self.n_frames, n_frames)
         return self._emit(k)
 
     def finish(self, t_end: float):
@@ -129,7 +130,7 @@ class AudioStream:
         elif n < self.n_emitted:
             raise ValueError(f"AudioStream.finish: t_end={t_end} is before the samples already returned")
         self.finished = True
-        mix = np.concatenate(self.frames)[:n] if self.frames else np.zeros(0)
+        mix = self.signal[:n]
         audio = np.clip(mix, -1.0, 1.0).astype(np.float32)
         events = self.contacts.final_events(n)
         events += self.robot.events(self.logs[1], n)
@@ -147,69 +148,113 @@ class AudioStream:
 
     # ---- frames ----------------------------------------------------------------------------------
     def _emit(self, k_end: int) -> np.ndarray:
-        F, k0 = self.frame, self.n_emitted
+        k0 = self.n_emitted
         self.n_emitted = k_end
-        if k_end == k0:
-            return np.zeros(0, np.float32)
-        j0, j1 = k0 // F, -(-k_end // F)
-        x = np.concatenate(self.frames[j0:j1])[k0 - j0 * F:k_end - j0 * F]
-        return np.clip(x, -1.0, 1.0).astype(np.float32)
+        return np.clip(self.signal[k0:k_end], -1.0, 1.0).astype(np.float32)
+
+    #: frames computed in one pass at most (a longer request is computed in such blocks: the same numbers)
+    MAX_BLOCK_FRAMES = 50
 
     def _render(self, contact_log, robot_log, j0: int, j1: int) -> None:
         """Compute frames j0..j1-1 from the entries each of them is owed (and nothing later)."""
-        F, fs, B = self.frame, self.fs, self.block
+        F = self.frame
         log = _arrays(contact_log)
         if self.contacts.hold is None:
             self.contacts.bind(log)
-        k0, k1 = j0 * F, j1 * F
-        # impacts: rendered from sample floor(t*fs)
+        imp, imp_at = self._impacts_owed(log, j0 * F, j1 * F)
+        sl, sl_at = self._slides_owed(contact_log, log, j0 * F, j1 * F)
+        rob = self._robot_owed(robot_log, j0 * F, j1 * F)
+        # the entries are handed over in frame order, a frame's impacts before its slides (the order in
+        # which bodies first sound creates their voices): the slides before each impact frame, its impacts
+        frames = (imp_at // F).tolist()
+        groups = [(frames[i], i) for i in range(len(frames)) if i == 0 or frames[i] != frames[i - 1]]
+        groups.append((j1, len(frames)))
+        g, s_done = 0, 0
+        for b0 in range(j0, j1, self.MAX_BLOCK_FRAMES):
+            b1 = min(b0 + self.MAX_BLOCK_FRAMES, j1)
+            self.contacts.begin(b0 * F, b1 - b0)
+            while True:
+                f = min(groups[g][0], b1)
+                s_end = int(np.searchsorted(sl_at, f * F))
+                if s_end > s_done:
+                    self.contacts.slides(log, sl[s_done:s_end], sl_at[s_done:s_end])
+                    s_done = s_end
+                if f == b1:
+                    break
+                i0, i1 = groups[g][1], groups[g + 1][1]
+                self.contacts.impacts(log, imp[i0:i1], imp_at[i0:i1])
+                g += 1
+            dry = self.contacts.render()
+            dry += self._robot(rob, b0 * F, b1 * F)
+            wet = self.room.frames(dry.reshape(-1, F)).ravel()
+            self._store(self.mic(self.gain * wet + self.background(b0 * F, (b1 - b0) * F)))
+
+    def _impacts_owed(self, log, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Impacts rendered from sample floor(t*fs) in [k0, k1), in (time, bodies, impulse) order."""
         t_imp = log.impact_time
-        at = np.floor(t_imp * fs).astype(np.int64)
+        if not len(t_imp):
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        at = np.floor(t_imp * self.fs).astype(np.int64)
         sel = np.flatnonzero((t_imp >= 0) & (at >= k0) & (at < k1))
-        sel = sel[np.lexsort((log.impact_impulse[sel], log.impact_body2[sel], log.impact_body1[sel], t_imp[sel]))]
-        imp_at = at[sel]
-        # slides: entries above the audible power, sample round(t*fs), in (time, pair) order
+        if len(sel) > 1:
+            sel = sel[np.lexsort((log.impact_impulse[sel], log.impact_body2[sel], log.impact_body1[sel], t_imp[sel]))]
+        return sel, at[sel]
+
+    def _slides_owed(self, contact_log, log, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Slide entries above the audible power at sample round(t*fs) in [k0, k1), in (time, pair) order."""
         # the slide arrays only grow at the end (ContactLogger appends each flush): scan from the first
         # entry not yet consumed when the same logger (or ContactLog) comes back
         same = self._slide_scan[0] is contact_log and len(log.slide_time) >= self._slide_scan[1]
         s0 = self._slide_scan[1] if same else 0
         ts = log.slide_time[s0:]
-        s_at = np.round(ts * fs).astype(np.int64)
-        ssel = s0 + np.flatnonzero((s_at >= k0) & (s_at < k1) & (log.slide_force[s0:] * log.slide_speed[s0:]
-                                                                 >= self.cfg.min_slide_power_w))
+        s_at = np.round(ts * self.fs).astype(np.int64)
+        inside = np.flatnonzero((s_at >= k0) & (s_at < k1)
+                                & (log.slide_force[s0:] * log.slide_speed[s0:] >= self.cfg.min_slide_power_w))
         later = np.flatnonzero(s_at >= k1)
         self._slide_scan = (contact_log, s0 + (int(later[0]) if len(later) else len(ts)))
-        ts, s_at = log.slide_time, np.zeros(len(log.slide_time), np.int64)
-        s_at[ssel] = np.round(ts[ssel] * fs).astype(np.int64)
-        ssel = ssel[np.lexsort((log.slide_body2[ssel], log.slide_body1[ssel], ts[ssel]))]
-        sl_at = s_at[ssel]
-        # robot: each entry applies from the first block start at or after round(t*fs)
-        if robot_log is not None and len(robot_log):
-            rt, rq, rg = robot_log.to_arrays()
-            r_at = -(-np.round(rt * fs).astype(np.int64) // B) * B
-            rsel = np.flatnonzero((r_at >= k0) & (r_at < k1))
-            rob = (r_at[rsel], rq[rsel], rg[rsel])
-            if self.robot.n_joints is None:
-                self.robot.setup(rq.shape[1])
-        else:
-            rob = (np.zeros(0, np.int64), None, None)
-        for j in range(j0, j1):
-            a, b = j * F, (j + 1) * F
-            i0, i1 = np.searchsorted(imp_at, [a, b])
-            if i1 > i0:
-                self.contacts.impacts(log, sel[i0:i1], imp_at[i0:i1], a)
-            s0, s1 = np.searchsorted(sl_at, [a, b])
-            if s1 > s0:
-                self.contacts.slides(log, ssel[s0:s1], sl_at[s0:s1])
-            if a % B == 0:
-                r0, r1 = np.searchsorted(rob[0], [a, b])
-                self.robot_buf = self.robot.block_out(a, rob[1][r0:r1] if r1 > r0 else None,
-                                                      rob[2][r0:r1] if r1 > r0 else None)
-            dry = self.contacts.render_frame(a) + self.robot_buf[a % B:a % B + F]
-            self.frames.append(self._mix(a, dry))
+        order = np.lexsort((log.slide_body2[s0 + inside], log.slide_body1[s0 + inside], ts[inside]))
+        return s0 + inside[order], s_at[inside[order]]
 
-    def _mix(self, a: int, dry: np.ndarray) -> np.ndarray:
-        return self.mic(self.gain * self.room(dry) + self.background(a, self.frame))
+    def _robot_owed(self, robot_log: Optional[RobotSoundLog], k0: int, k1: int) -> tuple:
+        """Robot log entries applied in [k0, k1): each from the first block start at or after round(t*fs)."""
+        B = self.block
+        if robot_log is None or not len(robot_log):
+            return np.zeros(0, np.int64), None, None
+        rt, rq, rg = robot_log.to_arrays()
+        if self.robot.n_joints is None:
+            self.robot.setup(rq.shape[1])
+        # the times are nondecreasing: only the entries from one block before k0 on can apply from k0 on
+        i0 = int(np.searchsorted(rt, (k0 - B - 1) / self.fs))
+        rt, rq, rg = rt[i0:], rq[i0:], rg[i0:]
+        r_at = -(-np.round(rt * self.fs).astype(np.int64) // B) * B
+        rsel = np.flatnonzero((r_at >= k0) & (r_at < k1))
+        return r_at[rsel], rq[rsel], rg[rsel]
+
+    def _robot(self, rob: tuple, k0: int, k1: int) -> np.ndarray:
+        """The robot's samples k0..k1, from the entries :meth:`_robot_owed` found."""
+        B = self.block
+        r_at, rq, rg = rob
+        out = np.empty(k1 - k0)
+        a = k0
+        while a < k1:
+            if a % B == 0:
+                r0, r1 = np.searchsorted(r_at, [a, a + 1])
+                self.robot_buf = self.robot.block_out(a, rq[r0:r1] if r1 > r0 else None,
+                                                      rg[r0:r1] if r1 > r0 else None)
+            b = min((a // B + 1) * B, k1)
+            out[a - k0:b - k0] = self.robot_buf[a % B:a % B + b - a]
+            a = b
+        return out
+
+    def _store(self, x: np.ndarray) -> None:
+        """Append computed frames to the signal."""
+        k0, k1 = self.n_frames * self.frame, self.n_frames * self.frame + len(x)
+        if k1 > len(self.signal):
+            grown = np.zeros(max(k1, 2 * len(self.signal)))
+            grown[:k0] = self.signal[:k0]
+            self.signal = grown
+        self.signal[k0:k1] = x
+        self.n_frames += len(x) // self.frame
 
 
 def synthesize(contact_log, robot_log: Optional[RobotSoundLog], duration_s: float, rng: np.random.Generator,

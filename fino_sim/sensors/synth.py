@@ -36,7 +36,7 @@ from typing import Any, Optional
 import numpy as np
 
 from . import SAMPLE_RATE
-from .dsp import PINK_GAIN, PINK_SOS, ChunkedSource, Filter, SurfaceProfile, band_filter, db_to_gain
+from .dsp import PINK_GAIN, PINK_SOS, ChunkedSource, Filter, SurfaceProfile, band_filter, db_to_gain, sincos
 from .materials import Material, pair_gain_db
 
 #: Internal frame (samples). Everything is computed frame by frame on a fixed grid, whatever the
@@ -133,29 +133,39 @@ class RobotSoundLog:
     """
 
     def __init__(self):
-        self._t: list[float] = []
-        self._q: list[np.ndarray] = []
-        self._g: list[float] = []
+        self._n = 0
+        self._t = np.zeros(0)
+        self._q: Optional[np.ndarray] = None  # (capacity, joints) once the first step is in
+        self._g = np.zeros(0)
 
     def append(self, t: float, qvel, gripper=0.0) -> None:
         q = np.abs(np.asarray(qvel, np.float64).ravel())
-        if self._q and q.shape != self._q[0].shape:
-            raise ValueError(f"RobotSoundLog.append: qvel has {q.size} joints, earlier steps had {self._q[0].size}")
-        if self._t and t < self._t[-1]:
-            raise ValueError(f"RobotSoundLog.append: time {t} is before the previous step {self._t[-1]}")
+        if self._q is not None and q.shape != self._q.shape[1:]:
+            raise ValueError(f"RobotSoundLog.append: qvel has {q.size} joints, earlier steps had {self._q.shape[1]}")
+        if self._n and t < self._t[self._n - 1]:
+            raise ValueError(f"RobotSoundLog.append: time {t} is before the previous step {self._t[self._n - 1]}")
         if not np.all(np.isfinite(q)):
             raise ValueError(f"RobotSoundLog.append: qvel at t={t} is not finite: {q}")
-        self._t.append(float(t))
-        self._q.append(q)
-        self._g.append(float(np.abs(np.asarray(gripper, np.float64)).sum()))
+        if self._q is None or self._n == len(self._t):  # full: double the capacity
+            size = max(2 * self._n, 64)
+            t_, q_, g_ = np.zeros(size), np.zeros((size, q.size)), np.zeros(size)
+            if self._q is not None:
+                t_[:self._n], q_[:self._n], g_[:self._n] = self._t[:self._n], self._q[:self._n], self._g[:self._n]
+            self._t, self._q, self._g = t_, q_, g_
+        n = self._n
+        self._t[n], self._q[n] = float(t), q
+        self._g[n] = float(np.abs(np.asarray(gripper, np.float64)).sum())
+        self._n = n + 1
 
     def __len__(self) -> int:
-        return len(self._t)
+        return self._n
 
     def to_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if not self._t:
+        """Copies of (times, joint speeds (steps, joints), finger speeds)."""
+        if not self._n:
             return np.zeros(0), np.zeros((0, 0)), np.zeros(0)
-        return np.asarray(self._t), np.stack(self._q), np.asarray(self._g)
+        n = self._n
+        return self._t[:n].copy(), self._q[:n].copy(), self._g[:n].copy()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -183,7 +193,10 @@ class ModalVoice:
     """A jittered mode bank as complex one-pole resonators: h[n] = Im(sum_i c_i p_i^n) + click*delta[n].
 
     Per frame the response inside the frame is the frame's excitation convolved with h[:frame];
-    what rings on past the frame is carried as the resonators' complex state ``z``.
+    what rings on past the frame is carried as the resonators' complex state ``z``. :meth:`frames`
+    computes consecutive frames in one pass; each frame is the same function of the state and its
+    excitation whatever the grouping (the state is stepped frame by frame, the products are
+    computed row by row).
     """
 
     def __init__(self, mat: Material, scale: float, cfg: AudioConfig, rng: np.random.Generator, frame: int):
@@ -207,28 +220,55 @@ class ModalVoice:
         h = (self.c[:, None] * pn).imag.sum(0)
         h[0] += db_to_gain(mat.click_db)  # the pulse itself: rigid-body acceleration noise
         self.h = h
-        # G: the state's ringing over the next frame (y = Im(z @ G)); Q: a frame's excitation into the
-        # state at the frame's end (z' = z p^frame + x @ Q)
-        self.G = self.c[:, None] * pn * self.p[:, None]
-        self.Q = np.ascontiguousarray(pn[:, ::-1].T)
+        # T: a frame's excitation into the frame's output, y = x @ T (T[i, n] = h[n - i] for n >= i)
+        lag = n[None, :] - n[:, None]
+        self.T = np.where(lag >= 0, h[np.maximum(lag, 0)], 0.0)
+        # G: the state's ringing over the next frame, y = Im(z @ G) = [Re z, Im z] @ G_ri; Q: a
+        # frame's excitation into the state at the frame's end, z' = z p^frame + x @ Q (Q_ri: [Re Q, Im Q])
+        G = self.c[:, None] * pn * self.p[:, None]
+        self.G_ri = np.ascontiguousarray(np.vstack([G.imag, G.real]))
+        Q = pn[:, ::-1].T
+        self.Q_ri = np.ascontiguousarray(np.hstack([Q.real, Q.imag]))
         self.p_frame = self.p ** frame
         self.z = np.zeros(len(self.p), complex)
         self.live = False
 
-    def frame(self, x: Optional[np.ndarray]) -> Optional[np.ndarray]:
-        """The voice's output over one frame of excitation ``x`` (None: no excitation)."""
-        if x is None:
-            if not self.live:
-                return None
-            y = (self.z @ self.G).imag
-            self.z = self.z * self.p_frame
-        else:
-            y = np.convolve(x, self.h)[:len(x)] + (self.z @ self.G).imag
-            self.z = self.z * self.p_frame + x @ self.Q
-        # below -180 dBFS: stop (the decision is taken on the frame grid, like everything else)
-        self.live = bool(np.abs(self.c * self.z).max(initial=0.0) > 1e-9)
-        if not self.live:
-            self.z[:] = 0.0
+    def frames(self, x: np.ndarray) -> np.ndarray:
+        """The voice's output over consecutive frames of excitation ``x`` (shape (frames, frame))."""
+        m, K = len(x), len(self.p)
+        hit = x.any(axis=1)
+        y = np.zeros(x.shape)
+        xq = np.zeros((m, K), complex)
+        if hit.any():
+            xh = x[hit]
+            y[hit] = np.einsum("jk,kn->jn", xh, self.T)
+            q = np.einsum("jk,kq->jq", xh, self.Q_ri)
+            xq[hit] = q[:, :K] + 1j * q[:, K:]
+        # the state at each frame's start: stepped frame by frame (z p^frame + x @ Q) while the voice is
+        # live or excited; below -180 dBFS (every |c z| <= 1e-9 after a frame) it stops at zero. The
+        # steps run first, the stops are found after (and the steps redone from the first one)
+        zs = np.zeros((m + 1, K), complex)
+        zs[0] = self.z
+        live, pf, j = self.live, self.p_frame, 0
+        while j < m:
+            if not (live or hit[j:].any()):
+                break
+            if not live:
+                j += int(np.argmax(hit[j:]))  # silent until the next excitation
+            for t in range(j, m):
+                zs[t + 1] = zs[t] * pf + xq[t]
+            alive = np.abs(self.c * zs[j + 1:]).max(axis=1, initial=0.0) > 1e-9
+            stop = np.flatnonzero(~alive & zs[j + 1:].any(axis=1))
+            if not len(stop):
+                live = bool(alive[-1])
+                break
+            j += int(stop[0]) + 1
+            zs[j:] = 0.0
+            live = False
+        self.z, self.live = zs[m].copy(), live
+        ring = zs[:m]
+        if ring.any():
+            y += np.einsum("jq,qn->jn", np.hstack([ring.real, ring.imag]), self.G_ri)
         return y
 
 
@@ -248,10 +288,13 @@ class SlidingPair:
 
 
 class ContactSound:
-    """Impacts and sliding contacts rung through each body's modal voice, one frame at a time.
+    """Impacts and sliding contacts rung through each body's modal voice, a block of frames at a time.
 
-    The stream hands over the log entries each frame is owed (:meth:`impacts`, :meth:`slides`),
-    then asks for the frame (:meth:`render_frame`). Voices are seeded by body, so a body sounds
+    The stream opens a block of frames (:meth:`begin`), hands over the log entries each of its
+    frames is owed, frame after frame (:meth:`impacts`, :meth:`slides`), then asks for the block
+    (:meth:`render`). Every frame is the same numbers whatever the blocks: excitation is added in
+    log order, voices and pairs are created (and summed) in the order their entries come, and
+    every state decision is taken on the frame grid. Voices are seeded by body, so a body sounds
     the same whatever else happens first; ``rng`` draws the per-impact level jitter.
     """
 
@@ -261,11 +304,13 @@ class ContactSound:
         self.mats, self.voice_seed, self.scrape_seed, self.r_imp = mats, voice_seed, scrape_seed, rng
         self.voices: list[ModalVoice] = []
         self.body_voice: dict[int, int] = {}
-        self.excited: list[bool] = []
         self.body_amp: dict[int, float] = {}
         self._shared: dict[tuple[str, int], int] = {}
-        # per voice: excitation from the current frame on, long enough for a 5 ms pulse starting in it
-        self.exc = np.zeros((0, 2 * frame + int(math.ceil(5e-3 * self.fs)) + 4))
+        #: samples of an impact's force pulse: its 5 ms maximum width and the sample grid's slack
+        self.pulse = int(math.ceil(5e-3 * self.fs)) + 4
+        # per voice: excitation over the open block and the pulses running past it; the block's start
+        self.exc = np.zeros((0, self.pulse))
+        self.base, self.n_frames = 0, 0
         self.pairs: dict[tuple[int, int], SlidingPair] = {}
         self.pair_gain: dict[tuple, float] = {}
         self.events: list[dict[str, Any]] = []
@@ -308,14 +353,20 @@ class ContactSound:
     def _new_voice(self, v: ModalVoice) -> int:
         self.voices.append(v)
         self.exc = np.vstack([self.exc, np.zeros((1, self.exc.shape[1]))])
-        self.excited.append(False)
         return len(self.voices) - 1
 
-    def impacts(self, log, idx: np.ndarray, at: np.ndarray, base: int) -> None:
-        """Add the pulses of impacts ``idx`` (first samples ``at``) to the excitation of the frame at ``base``."""
-        fs, F = self.fs, self.frame
+    def begin(self, a: int, n_frames: int) -> None:
+        """Open the block of ``n_frames`` frames starting at sample ``a`` (the end of the previous block)."""
+        pending = self.exc[:, self.n_frames * self.frame:]
+        self.exc = np.zeros((len(self.voices), n_frames * self.frame + self.pulse))
+        self.exc[:, :pending.shape[1]] = pending
+        self.base, self.n_frames = a, n_frames
+
+    def impacts(self, log, idx: np.ndarray, at: np.ndarray) -> None:
+        """Add the pulses of impacts ``idx`` (first samples ``at``, inside the open block) to the excitation."""
+        fs, base = self.fs, self.base
         tau = hertz_tau(log, self.mats, idx)
-        start, areas = half_sine_areas(log.impact_time[idx], tau, fs, self.exc.shape[1] - 2 * F)
+        start, areas = half_sine_areas(log.impact_time[idx], tau, fs, self.pulse)
         jit = db_to_gain(self.r_imp.normal(0.0, self.cfg.impact_jitter_db, (len(idx), 2)))
         for j, i in enumerate(idx):
             b1, b2 = int(log.impact_body1[i]), int(log.impact_body2[i])
@@ -327,7 +378,6 @@ class ContactSound:
             for side, b in enumerate((b1, b2)):
                 v = self.voice_of(log, b)
                 self.exc[v, off:off + len(pulse)] += pulse * (jit[j, side] * self.body_amp[b])
-                self.excited[v] = True
             self.events.append({
                 "time": float(log.impact_time[i]), "kind": "bead" if "bead" in (m1, m2) else "impact",
                 "body1": log.body_names[b1], "body2": log.body_names[b2],
@@ -382,65 +432,87 @@ class ContactSound:
             self.close_run(pair, events)
         return events
 
-    def _scrape_frame(self, pair: SlidingPair, a: int) -> Optional[np.ndarray]:
-        """Excitation of one pair over the frame at ``a``: smoothed (speed, force) targets held
-        2.5 substeps after each entry, the profile read along the travelled distance."""
-        F, fs, cfg = self.frame, self.fs, self.cfg
-        n = np.arange(a, a + F)
+    #: frames of a pair's excitation computed in one pass (its silent stretches are skipped)
+    SCRAPE_WINDOW = 16
+
+    def _scrape(self, pair: SlidingPair) -> None:
+        """Add one pair's excitation over the open block to its bodies' voices: smoothed (speed,
+        force) targets held 2.5 substeps after each entry, the profile read along the travelled
+        distance. Stretches where the targets are zero and the smoothing is at rest are silent."""
+        F, a, hold = self.frame, self.base, self.hold
+        end = a + self.n_frames * F
         m = 0
-        while m < len(pair.sched) and pair.sched[m][0] < a + F:
+        while m < len(pair.sched) and pair.sched[m][0] < end:
             m += 1
         pts, pair.sched = [pair.held] + pair.sched[:m], pair.sched[m:]
         pair.held = pts[-1]
-        if len(pts) == 1:
-            k0, v0, f0 = pts[0]
-            if a - k0 >= self.hold:  # nothing to hold: only the smoothing's tail
-                if not pair.zi.any():
-                    pair.live = bool(pair.sched)
-                    return None
-                target = np.zeros((2, F))
-            elif a + F - k0 <= self.hold:
-                target = np.repeat(np.array([[v0], [f0]]), F, axis=1)
-            else:
-                target = np.array([[v0], [f0]]) * (n - k0 < self.hold)
-        else:
-            at = np.array([p[0] for p in pts])
-            vf = np.array([[p[1] for p in pts], [p[2] for p in pts]])
-            k = np.searchsorted(at, n, side="right") - 1
-            target = vf[:, k] * (n - at[k] < self.hold)
-        if not pair.zi.any() and not target.any():  # a run not heard (yet)
-            pair.live = bool(pair.sched)
-            return None
-        sm = self.smooth(target, pair.zi)
-        if not target[:, -1].any() and np.abs(pair.zi).max() < 1e-12:
-            pair.zi[:] = 0.0
+        at = np.array([p[0] for p in pts])
+        vf = np.array([[p[1] for p in pts], [p[2] for p in pts]])
+        heard = at[(vf != 0).any(axis=0)]  # entries whose targets are not zero
+        j = 0
+        while j < self.n_frames:
+            if not pair.zi.any():  # at rest: skip to the first frame a heard entry's hold reaches
+                i = np.searchsorted(heard, a + j * F - hold, side="right")
+                if i == len(heard) or heard[i] >= end:
+                    break
+                j = max(j, (int(heard[i]) - a) // F)
+            k = min(j + self.SCRAPE_WINDOW, self.n_frames)
+            n = np.arange(a + j * F, a + k * F)
+            ix = np.searchsorted(at, n, side="right") - 1
+            e = self._excitation(pair, vf[:, ix] * (n - at[ix] < hold))
+            for b in (pair.b1, pair.b2):
+                self.exc[self.body_voice[b], j * F:k * F] += e * self.body_amp[b]
+            j = k
+        pair.live = bool(pair.sched) or bool(pair.zi.any()) or end - pair.held[0] < hold
+
+    def _excitation(self, pair: SlidingPair, target: np.ndarray) -> np.ndarray:
+        """A pair's excitation over whole frames of (speed, force) targets, its state carried."""
+        fs, cfg = self.fs, self.cfg
+        sm = self._smooth(pair, target)
         v, f = np.maximum(sm[0], 0.0), np.maximum(sm[1], 0.0)
         xs = np.cumsum(np.concatenate([[pair.xsum], v]))[1:]
         pair.xsum = float(xs[-1])
         prof = pair.profile.at(xs / (fs * cfg.scrape_dx_m))
         return pair.rough * f * (v / cfg.scrape_ref_speed) ** cfg.scrape_speed_exponent * prof / fs
 
-    def render_frame(self, a: int) -> np.ndarray:
-        """Every voice's output over the frame starting at sample ``a`` (dry: before the room)."""
+    def _smooth(self, pair: SlidingPair, target: np.ndarray) -> np.ndarray:
+        """The pair's smoothed targets (whole frames), its state carried in ``pair.zi``.
+
+        At the end of a frame whose targets end at zero a state below 1e-12 is set to zero (the
+        decay has ended). The filter runs in one call up to each such frame end (the same numbers as
+        frame by frame); frames at rest with zero targets stay zero.
+        """
         F = self.frame
+        n_frames = target.shape[1] // F
+        quiet = ~target[:, F - 1::F].any(axis=0)
+        out = np.zeros_like(target)
+        j = 0
+        while j < n_frames:
+            if not pair.zi.any():
+                busy = np.flatnonzero(target[:, j * F:].any(axis=0))
+                if not len(busy):
+                    break
+                j += int(busy[0]) // F
+            q = np.flatnonzero(quiet[j:])
+            e = j + int(q[0]) if len(q) else n_frames - 1
+            out[:, j * F:(e + 1) * F] = self.smooth(target[:, j * F:(e + 1) * F], pair.zi)
+            if quiet[e] and np.abs(pair.zi).max() < 1e-12:
+                pair.zi[:] = 0.0
+            j = e + 1
+        return out
+
+    def render(self) -> np.ndarray:
+        """Every voice's output over the open block (dry: before the room)."""
+        F, m = self.frame, self.n_frames
+        n = m * F
         for pair in self.pairs.values():
             if pair.live:
-                e = self._scrape_frame(pair, a)
-                if e is not None:
-                    for b in (pair.b1, pair.b2):
-                        v = self.body_voice[b]
-                        self.exc[v, :F] += e * self.body_amp[b]
-                        self.excited[v] = True
-        out = np.zeros(F)
+                self._scrape(pair)
+        out = np.zeros(n)
         for v, voice in enumerate(self.voices):
-            if self.excited[v]:
-                out += voice.frame(self.exc[v, :F])
-                self.excited[v] = self.exc[v, F:].any()
-            elif voice.live:
-                out += voice.frame(None)
-        if len(self.voices):
-            self.exc[:, :-F] = self.exc[:, F:]
-            self.exc[:, -F:] = 0.0
+            x = self.exc[v, :n]
+            if voice.live or x.any():
+                out += voice.frames(x.reshape(m, F)).ravel()
         return out
 
 
@@ -493,28 +565,35 @@ class RobotSound:
         amp = db_to_gain(self.whine_db) * math.sqrt(2.0) / math.sqrt(float((w ** 2).sum() * (self.harm ** 2).sum()))
         self.whine_amp = amp * w
         self.whine_k = (2 * np.pi / self.fs) * self.c_joint[:, None]
-        self.harm_n = np.arange(1.0, len(self.harm) + 1)[:, None, None]
-        self.harm_c = self.harm_n * self.c_joint[None, :, None]
+        self.harm_c = np.arange(1.0, len(self.harm) + 1)[:, None, None] * self.c_joint[None, :, None]
         self.harm_pow = float((self.harm ** 2).sum()) / 2.0
+        # sum_h harm_h sin(h x) = sin(x) * P(cos x), P = sum_h harm_h U_{h-1} (Chebyshev polynomials of the
+        # second kind: U_0 = 1, U_1 = 2c, U_h = 2c U_{h-1} - U_{h-2}); its coefficients, highest power first
+        c = np.polynomial.Polynomial([0.0, 1.0])
+        u_prev, u, total = c * 0.0, c * 0.0 + 1.0, c * 0.0
+        for gh in self.harm:
+            total = total + gh * u
+            u_prev, u = u, 2.0 * c * u - u_prev
+        self.tone_poly = np.pad(total.coef, (0, len(self.harm) - len(total.coef)))[::-1].copy()
         self.grip_amp = db_to_gain(self.grip_db) * math.sqrt(2.0)
         # speeds (joints, then fingers) ramp linearly from s0 at sample n0 to target over robot_ramp_s
         self.s0, self.target, self.n0 = np.zeros(n_joints + 1), np.zeros(n_joints + 1), 0
         self.ramp = max(int(round(cfg.robot_ramp_s * self.fs)), 1)
+        # running sum of each speed (samples x rad/s: the phase is whine_k times it, plus phase0)
         self.phase_sum = np.zeros(n_joints + 1)
+        self.index = np.arange(float(self.block))
+        self.count = self.index + 1.0
         self.grip_on = False
-
-    def _speeds(self, n: np.ndarray) -> np.ndarray:
-        r = np.minimum((n - self.n0) / self.ramp, 1.0)
-        return self.s0[:, None] + (self.target - self.s0)[:, None] * r[None, :]
 
     def block_out(self, a: int, q: Optional[np.ndarray], g: Optional[np.ndarray]) -> np.ndarray:
         """The block starting at sample ``a``; ``q``, ``g``: the joint and finger speeds logged for it."""
-        size, fs, cfg = self.block, self.fs, self.cfg
+        size, cfg = self.block, self.cfg
         pending = self.pending
         if self.n_joints is not None and q is not None:
-            self.s0 = self._speeds(np.array([a]))[:, 0]
+            # the speeds reached so far start the ramp to the new targets
+            self.s0 = self.s0 + (self.target - self.s0) * min((a - self.n0) / self.ramp, 1.0)
             grip = g[-1] if g[-1] > 0.1 * cfg.gripper_ref_speed else 0.0
-            self.target, self.n0 = np.append(q[-1], grip), a
+            self.target, self.n0 = np.concatenate([q[-1], [grip]]), a
             for gk in g:
                 on = bool(gk > 0.1 * cfg.gripper_ref_speed)
                 if on != self.grip_on:  # the gripper motor starts or stops: a click
@@ -525,28 +604,63 @@ class RobotSound:
         pending[-size:] = 0.0
         if self.n_joints is None:
             return out
-        if not (self.s0.any() or self.target.any()):
+        s0, d, ps = self.s0, self.target - self.s0, self.phase_sum
+        joints, fingers = bool(s0[:-1].any() or self.target[:-1].any()), bool(s0[-1] or self.target[-1])
+        if not (joints or fingers):
             return out  # standing still: silent (and the phases stay put)
-        s = self._speeds(np.arange(a, a + size))
-        cs = np.cumsum(np.concatenate([self.phase_sum[:, None], s], axis=1), axis=1)[:, 1:]
-        self.phase_sum = cs[:, -1].copy()
+        # every speed ramps with the same r = min((n - n0) / ramp, 1): s = s0 + (target - s0) * r, and its
+        # running sum over the block is phase_sum + (i + 1) * s0 + (target - s0) * cumsum(r)[i]
+        r = np.minimum((self.index + float(a - self.n0)) / self.ramp, 1.0)
+        rsum = np.cumsum(r)
+        self.phase_sum = ps + size * s0 + d * rsum[-1]
         noise = self.noise(a, size)
-        if self.s0[:-1].any() or self.target[:-1].any():
-            sj = s[:-1]
-            env = self.whine_amp[:, None] * np.minimum(sj / cfg.whine_ref_speed, 3.0) ** 0.8
-            phase = self.whine_k * cs[:-1] + self.phase0[:, None]
-            # harmonics above the band are dropped where they are
-            part = np.sin(self.harm_n * phase[None])
-            if self.harm_c.max() * sj.max() >= 0.45 * fs:
-                part *= self.harm_c * sj[None] < 0.45 * fs
-            out += (env * np.einsum("h,hjf->jf", self.harm, part)).sum(0)
-            # broadband motor noise 6 dB under the whine's RMS
-            out += 0.5 * np.sqrt((env ** 2).sum(0) * self.harm_pow) * noise[0]
-        if self.s0[-1] or self.target[-1]:
-            env_g = self.grip_amp * np.minimum(s[-1] / cfg.gripper_ref_speed, 3.0) ** 0.8
-            phase_g = (2 * np.pi * self.c_grip / fs) * cs[-1]
-            out += env_g * (np.sin(phase_g) + 0.4 * np.sin(2 * phase_g) + 0.3 * noise[1])
+        if joints:
+            out += self._whine(s0[:-1], d[:-1], ps[:-1], r, rsum, noise[0])
+        if fingers:
+            sg = s0[-1] + d[-1] * r
+            env_g = self.grip_amp * np.minimum(sg / cfg.gripper_ref_speed, 3.0) ** 0.8
+            kg = 2 * np.pi * self.c_grip / self.fs
+            sin1, cos1 = sincos(kg * ps[-1] + (kg * s0[-1]) * self.count + (kg * d[-1]) * rsum)
+            out += env_g * (sin1 * (1.0 + 0.8 * cos1) + 0.3 * noise[1])  # sin x + 0.4 sin 2x + noise
         return out
+
+    def _whine(self, s0, d, ps, r, rsum, noise) -> np.ndarray:
+        """The joints' gear whine and motor noise over a block (speeds s0 + d * r, running sums ps + ...).
+
+        The tones are computed in single precision from phases reduced to [-pi, pi] in double precision:
+        a relative error ~1e-7 on a sound ~40 dB under full scale (~1e-9 of full scale), for a quarter of
+        the cost of double precision's pow, sin and cos.
+        """
+        cfg, fs = self.cfg, self.fs
+        ref = cfg.whine_ref_speed
+        x = np.minimum((s0 / ref)[:, None] + (d / ref)[:, None] * r, 3.0).astype(np.float32)
+        with np.errstate(divide="ignore"):  # a joint at rest: log(0) = -inf, its level exp(-inf) = 0
+            level = np.exp(np.log(x) * np.float32(0.8))
+        k = self.whine_k[:, 0]
+        phase = (k * ps + self.phase0)[:, None] + (k * s0)[:, None] * self.count + (k * d)[:, None] * rsum
+        phase -= (2 * np.pi) * np.rint(phase * (0.5 / np.pi))
+        phase = phase.astype(np.float32)
+        sin1, cos1 = np.sin(phase), np.cos(phase)
+        if self.harm_c.max() * max(float(s0.max()), float((s0 + d).max())) < 0.45 * fs:
+            # sum_h harm_h sin(h x) = sin(x) P(cos x), P evaluated by Horner's rule
+            poly = self.tone_poly.astype(np.float32)
+            p = poly[0] * cos1 + poly[1]
+            for coef in poly[2:]:
+                p = p * cos1 + coef
+            tone = sin1 * p
+        else:  # harmonics above the band are dropped where they are
+            s = s0[:, None] + d[:, None] * r
+            parts = [sin1, np.float32(2.0) * cos1 * sin1]
+            while len(parts) < len(self.harm):
+                parts.append(np.float32(2.0) * cos1 * parts[-1] - parts[-2])
+            tone = np.zeros(phase.shape, np.float32)
+            for h, part in enumerate(parts):
+                tone += np.float32(self.harm[h]) * part * (self.harm_c[h] * s < 0.45 * fs)
+        amp = self.whine_amp.astype(np.float32)
+        whine = np.einsum("j,ji,ji->i", amp, level, tone).astype(np.float64)
+        # broadband motor noise 6 dB under the whine's RMS
+        power = np.einsum("j,ji,ji->i", amp * amp, level, level).astype(np.float64)
+        return whine + (0.5 * math.sqrt(self.harm_pow)) * np.sqrt(power) * noise
 
     def events(self, robot_log: Optional[RobotSoundLog], n: int) -> list[dict[str, Any]]:
         """``robot`` (arm moving) and ``gripper`` (fingers moving) events of the first ``n`` samples."""
@@ -587,17 +701,27 @@ class Background:
         self.hum_a = rng.uniform(0.2, 1.0, 5) / np.arange(1, 6)
         self.hum_phase = rng.uniform(0, 6.3, 5)
         self.hum_a *= db_to_gain(draw(rng, cfg.hum_dbfs_range)) / math.sqrt(float((self.hum_a ** 2).sum()) / 2.0)
+        # an integer mains frequency repeats every fs / gcd(fs, mains) samples (320 at 50 Hz, 800 at 60 Hz):
+        # one period is tabulated
+        self.hum_table: Optional[np.ndarray] = None
+        if float(mains).is_integer():
+            self.hum_table = self._hum(np.arange(self.fs // math.gcd(self.fs, int(mains))))
         self.source = ChunkedSource(self._generate)
+
+    def _hum(self, n: np.ndarray) -> np.ndarray:
+        return self.hum_a @ np.sin(2 * np.pi * self.hum_f[:, None] * (n / self.fs)[None, :] + self.hum_phase[:, None])
 
     def __call__(self, a: int, n: int) -> np.ndarray:
         """Samples ``a .. a + n`` (calls in order)."""
         return self.source(a, n)
 
     def _generate(self, a: int, n: int) -> np.ndarray:
-        t = np.arange(a, a + n) / self.fs
+        k = np.arange(a, a + n)
         bg = self.pink(self.r_room_noise.standard_normal(n))
+        u = self.blade * (k / self.fs)
+        u -= np.floor(u)  # the blade tone's phase in cycles, reduced (sin is fast and exact on small arguments)
         bg += self.fan_scale * (self.fan(self.r_fan.standard_normal(n))
-                                + 0.3 * np.sin(2 * np.pi * self.blade * t + self.blade_phase)
-                                + 0.15 * np.sin(4 * np.pi * self.blade * t))
-        bg += self.hum_a @ np.sin(2 * np.pi * self.hum_f[:, None] * t[None, :] + self.hum_phase[:, None])
+                                + 0.3 * np.sin(2 * np.pi * u + self.blade_phase)
+                                + 0.15 * np.sin(4 * np.pi * u))
+        bg += self._hum(k) if self.hum_table is None else self.hum_table[k % len(self.hum_table)]
         return self.gain * bg + self.self_noise * self.r_self.standard_normal(n)
