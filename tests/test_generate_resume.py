@@ -21,7 +21,11 @@ from fino_sim.data import layout, writer
 from fino_sim.data.generate import GenerateConfig, generate
 
 TESTS = Path(__file__).resolve().parent
-CONFIG = dict(tasks="pour,put_on", n=8, size=32, seed=11, twins=True, failure_rate=0.6)
+# 4 fps: the fake producer's 1 s episodes hold 4 frames, so each episode writes few files (what is renamed, and when,
+# does not depend on the number of frames: a bag's frames move as one folder)
+CONFIG = dict(tasks="pour,put_on", n=8, size=32, fps=4, seed=11, twins=True, failure_rate=0.6)
+#: The crash-at-every-rename run: 4 episodes, the twin (bag 4) committed before bag 3, 34 renames.
+CRASH = dict(tasks="pour", n=3, size=32, fps=4, seed=2, twins=True, failure_rate=0.7, workers=1)
 _RUN = ("import json, sys; from fake_producer import slow_episode; "
         "from fino_sim.data.generate import GenerateConfig, generate; "
         "generate(GenerateConfig(**json.loads(sys.argv[1])), episode_fn=slow_episode, progress=False)")
@@ -103,8 +107,8 @@ def test_ctrl_c_says_how_to_resume_and_the_resumed_run_equals_an_uninterrupted_o
 
     root = tmp_path / "data"
     argv = ["generate", "--task", CONFIG["tasks"], "--n", str(CONFIG["n"]), "--size", str(CONFIG["size"]),
-            "--seed", str(CONFIG["seed"]), "--twins", "--failure-rate", str(CONFIG["failure_rate"]), "--workers", "2",
-            "--no-progress", "--out", str(root)]
+            "--fps", str(CONFIG["fps"]), "--seed", str(CONFIG["seed"]), "--twins",
+            "--failure-rate", str(CONFIG["failure_rate"]), "--workers", "2", "--no-progress", "--out", str(root)]
     proc = subprocess.Popen([sys.executable, "-c", _CLI, *argv], env=_env(), cwd=TESTS, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=sigint_as_in_a_terminal)
     while _n_complete(root) < 3:
@@ -135,15 +139,14 @@ def _count_replaces(root: Path, monkeypatch) -> int:
     calls = []
     real = os.replace
     monkeypatch.setattr(os, "replace", lambda a, b: (calls.append(a), real(a, b))[1])
-    generate(GenerateConfig(tasks="pour", n=3, size=32, seed=2, twins=True, failure_rate=0.7, out=str(root), workers=1),
-             episode_fn=fake_episode, progress=False)
+    generate(GenerateConfig(**CRASH, out=str(root)), episode_fn=fake_episode, progress=False)
     monkeypatch.setattr(os, "replace", real)
     return len(calls)
 
 
 def test_crash_at_every_rename_then_resume(tmp_path, monkeypatch):
     """Crash before each os.replace of a run in turn (every commit piece, meta marker, index rewrite)."""
-    cfg = dict(tasks="pour", n=3, size=32, seed=2, twins=True, failure_rate=0.7, workers=1)
+    cfg = CRASH
     ref_root = tmp_path / "ref"
     total = _count_replaces(ref_root, monkeypatch)
     ref = dataset_snapshot(ref_root)

@@ -1,6 +1,7 @@
 """The job runner (fino_sim.jobs) with fake job functions: no MuJoCo, no env.
 
-The job functions are module-level so that 'spawn' workers can import them by name.
+The job functions are in tests/job_functions.py, module-level so that 'spawn' workers can import them by name,
+and apart from this module so that a worker does not import pytest.
 """
 from __future__ import annotations
 
@@ -15,50 +16,22 @@ import time
 from pathlib import Path
 
 import pytest
+from job_functions import (
+    CALLS_HERE,
+    broken_init,
+    exit_on_two,
+    fail_on_three,
+    fail_on_three_kw,
+    first_fast,
+    record_job,
+    sleep_forever,
+    square_late,
+)
 from proc_util import alive, children, sigint_as_in_a_terminal
 
 from fino_sim.jobs import LocalBackend, RecordLog, WorkerDied, run_jobs
 
 TESTS = Path(__file__).resolve().parent
-_CALLS_HERE: list = []        # jobs run by record_job in this process (a worker's own copy in a worker)
-
-
-# ----------------------------------------------------------------------------- job functions
-def square_late(job: int) -> dict:
-    """Job 0 takes longest, so the other worker finishes later jobs before it: completion order is not job order."""
-    _CALLS_HERE.append(job)
-    time.sleep(1.0 if job == 0 else 0.05)
-    return {"job": job, "square": job * job, "pid": os.getpid(), "nth_here": len(_CALLS_HERE)}
-
-
-def record_job(job: int) -> dict:
-    _CALLS_HERE.append(job)
-    return {"job": job, "value": 10 * job}
-
-
-def fail_on_three(job: int) -> int:
-    if job == 3:
-        raise ValueError(f"bad input in job {job}")
-    return job
-
-
-def exit_on_two(job: int) -> int:
-    if job == 2:
-        os._exit(7)          # a worker killed mid-job: no exception, no result
-    time.sleep(0.2)
-    return job
-
-
-def sleep_forever(job: int) -> int:
-    time.sleep(60)
-    return job
-
-
-def sleepy_pid(job: int) -> int:
-    time.sleep(0.3)
-    return os.getpid()
-
-
 def key_of(job_or_record) -> int:
     return job_or_record["job"] if isinstance(job_or_record, dict) else job_or_record
 
@@ -69,13 +42,13 @@ def _log(path: Path) -> RecordLog:
 
 # ----------------------------------------------------------------------------- ordering and workers
 def test_in_process_runs_in_job_order():
-    _CALLS_HERE.clear()
+    CALLS_HERE.clear()
     seen = []
     LocalBackend(1).run([4, 1, 3], record_job, lambda i, r: seen.append((i, r["job"])))
-    assert seen == [(0, 4), (1, 1), (2, 3)] and _CALLS_HERE == [4, 1, 3]
-    _CALLS_HERE.clear()
+    assert seen == [(0, 4), (1, 1), (2, 3)] and CALLS_HERE == [4, 1, 3]
+    CALLS_HERE.clear()
     assert [r["value"] for r in run_jobs([5, 2], record_job, backend=LocalBackend(0), progress=False)] == [50, 20]
-    assert _CALLS_HERE == [5, 2]                               # workers=0: here too
+    assert CALLS_HERE == [5, 2]                               # workers=0: here too
 
 
 def test_pool_returns_results_in_job_order_and_reuses_each_worker():
@@ -109,30 +82,30 @@ def test_backend_rejects_bad_worker_counts():
 # ----------------------------------------------------------------------------- resumable records
 def test_resume_from_a_log_cut_by_a_kill(tmp_path):
     path = tmp_path / "runs.jsonl"
-    _CALLS_HERE.clear()
+    CALLS_HERE.clear()
     full = run_jobs(range(6), record_job, log=_log(path), key=key_of, progress=False)
-    assert _CALLS_HERE == list(range(6)) and [json.loads(x) for x in path.read_text().splitlines()] == full
+    assert CALLS_HERE == list(range(6)) and [json.loads(x) for x in path.read_text().splitlines()] == full
 
     lines = path.read_text().splitlines()
     path.write_text("\n".join(lines[:3]) + "\n" + lines[3][:9])       # killed while writing the 4th record
-    _CALLS_HERE.clear()
+    CALLS_HERE.clear()
     with pytest.warns(UserWarning, match="runs.jsonl: line 4 is cut short"):
         resumed = run_jobs(range(6), record_job, log=_log(path), key=key_of, progress=False)
-    assert _CALLS_HERE == [3, 4, 5] and resumed == full
+    assert CALLS_HERE == [3, 4, 5] and resumed == full
     assert [json.loads(x) for x in path.read_text().splitlines()] == full      # the cut line is gone
 
-    _CALLS_HERE.clear()
+    CALLS_HERE.clear()
     assert run_jobs(range(8), record_job, log=_log(path), key=key_of, progress=False) == full + [
         {"job": 6, "value": 60}, {"job": 7, "value": 70}]
-    assert _CALLS_HERE == [6, 7]                               # only the jobs without a record ran
+    assert CALLS_HERE == [6, 7]                               # only the jobs without a record ran
 
 
 def test_a_complete_last_record_without_its_newline_is_kept_and_not_glued_to(tmp_path):
     path = tmp_path / "runs.jsonl"
     path.write_text(json.dumps({"job": 0, "value": 0}))
-    _CALLS_HERE.clear()
+    CALLS_HERE.clear()
     run_jobs([0, 1], record_job, log=_log(path), key=key_of, progress=False)
-    assert _CALLS_HERE == [1]
+    assert CALLS_HERE == [1]
     assert [json.loads(x) for x in path.read_text().splitlines()] == [{"job": 0, "value": 0}, {"job": 1, "value": 10}]
 
 
@@ -181,17 +154,13 @@ def test_a_dead_worker_is_an_error_not_a_hang():
     assert time.monotonic() - t0 < 30 and not mp.active_children()
 
 
-def broken_init() -> None:
-    raise RuntimeError("no licence for this library")
-
-
 def test_a_failing_worker_initializer_is_an_error():
     with pytest.raises(WorkerDied, match="initializer failed"):
         LocalBackend(2, initializer=broken_init).run(range(4), record_job, lambda i, r: None)
-    _CALLS_HERE.clear()
+    CALLS_HERE.clear()
     with pytest.raises(RuntimeError, match="no licence"):
         LocalBackend(1, initializer=broken_init).run(range(4), record_job, lambda i, r: None)
-    assert _CALLS_HERE == [] and not mp.active_children()
+    assert CALLS_HERE == [] and not mp.active_children()
 
 
 def test_unpicklable_job_functions_are_refused_before_any_worker_starts():
@@ -203,10 +172,6 @@ def test_unpicklable_job_functions_are_refused_before_any_worker_starts():
     assert LocalBackend(1).run([1, 2], lambda j: j, lambda i, r: None) is None   # in this process: fine
 
 
-def fail_on_three_kw(job: int, extra=None) -> int:
-    return fail_on_three(job)
-
-
 def test_interrupt_in_the_caller_stops_the_workers_at_once():
     """Ctrl-C reaches the caller (the workers ignore it): the pool is stopped, not waited for."""
     t0 = time.monotonic()
@@ -215,21 +180,17 @@ def test_interrupt_in_the_caller_stops_the_workers_at_once():
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        LocalBackend(2).run([0] + [1] * 5, functools.partial(_first_fast, slow=sleep_forever), interrupt)
+        LocalBackend(2).run([0] + [1] * 5, functools.partial(first_fast, slow=sleep_forever), interrupt)
     assert time.monotonic() - t0 < 20 and not mp.active_children()
-
-
-def _first_fast(job: int, slow) -> int:
-    return job if job == 0 else slow(job)
 
 
 # ----------------------------------------------------------------------------- parent death
 
 
-_INTERRUPTED = ("import sys, test_jobs; from fino_sim.jobs import LocalBackend\n"
+_INTERRUPTED = ("import sys, job_functions; from fino_sim.jobs import LocalBackend\n"
                 "try:\n"
                 "    print('start', flush=True)\n"
-                "    LocalBackend(2).run(range(200), test_jobs.sleepy_pid, lambda i, pid: print(pid, flush=True))\n"
+                "    LocalBackend(2).run(range(200), job_functions.sleepy_pid, lambda i, pid: print(pid, flush=True))\n"
                 "except KeyboardInterrupt:\n"
                 "    print('interrupted', flush=True); sys.exit(130)\n")
 
@@ -261,8 +222,8 @@ def test_ctrl_c_in_a_separate_process_is_never_lost(after, wait_s):
 
 
 def test_workers_die_with_a_killed_parent():
-    script = ("import sys; from fino_sim.jobs import LocalBackend; import test_jobs; "
-              "LocalBackend(2).run(list(range(200)), test_jobs.sleepy_pid, lambda i, pid: print(pid, flush=True))")
+    script = ("import sys; from fino_sim.jobs import LocalBackend; import job_functions; "
+              "LocalBackend(2).run(list(range(200)), job_functions.sleepy_pid, lambda i, pid: print(pid, flush=True))")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=TESTS, stdout=subprocess.PIPE, text=True)
     try:
