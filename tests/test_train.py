@@ -27,11 +27,13 @@ class Killed(RuntimeError):
     pass
 
 
-def make_dataset(root, tasks=("place", "put_on"), per_label=6, size=48, n_frames=24, fps=10.0, audio_s=0.4, seed=0):
+def make_dataset(root, tasks=("place",), per_label=6, size=48, n_frames=24, fps=10.0, audio_s=0.4, seed=0):
     """A generate-like dataset with a visible and audible difference between labels.
 
-    Each task gets ``per_label`` successes and failures (6 leave each label 3 train, 1 val and 2 test bags under the
-    reference split). Failures show a red square in their last third and a click in their audio.
+    Each task gets ``per_label`` successes and failures (6, the fewest that leave each label a validation bag: 3 train,
+    1 val and 2 test bags under the reference split). Failures show a red square in their last third and a click in
+    their audio. One task by default: every epoch reads each bag's frames again, and the per-task report is checked
+    on the real layout's two tasks (the fine-tuning test).
     """
     import soundfile as sf
     import tifffile
@@ -121,9 +123,9 @@ def test_train_writes_its_outputs_and_scores_test_with_the_best_checkpoint(data,
     assert [e["epoch"] for e in log] == [1, 2, 3] and res["epochs_run"] == 3
     best = max(log, key=lambda e: (e["val_f1"], -e["val_loss"]))
     assert res["best_epoch"] == best["epoch"] and [e["epoch"] for e in log if e["best"]][-1] == best["epoch"]
-    assert res["splits"]["train"]["n"] == 12 and res["splits"]["val"]["n"] == 4 and res["splits"]["test"]["n"] == 8
-    assert res["test"]["overall"]["n"] == 8 and set(res["test"]["per_task"]) == {"place", "put_on"}
-    assert "majority" in res["test"]["overall"] and len(res["test_predictions"]) == 8
+    assert res["splits"]["train"]["n"] == 6 and res["splits"]["val"]["n"] == 2 and res["splits"]["test"]["n"] == 4
+    assert res["test"]["overall"]["n"] == 4 and set(res["test"]["per_task"]) == {"place"}
+    assert "majority" in res["test"]["overall"] and len(res["test_predictions"]) == 4
     model, ckpt = load_checkpoint(out / "best.pt")
     assert ckpt["epoch"] == res["best_epoch"] and ckpt["preprocess"] == preprocess_for(TINY).to_dict()
     assert ckpt["val"]["f1"] == best["val_f1"]
@@ -147,14 +149,14 @@ def test_resume_after_a_kill_mid_epoch_gives_the_same_metrics(data, whole, tmp_p
     whole, whole_out = whole
 
     def kill(epoch, batch):
-        if (epoch, batch) == (1, 2):       # epoch 2 (0-based 1) of 3 batches, after its second step
+        if (epoch, batch) == (1, 1):       # epoch 2 (0-based 1) of 2 batches (6 bags, 4 a batch), after its first step
             raise Killed
 
     with pytest.raises(Killed):
         run(_opts(data, tmp_path / "cut", checkpoint_every=checkpoint_every), after_batch=kill)
     assert not (tmp_path / "cut" / "metrics.json").exists()
     ts = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["train_state"]["state"]
-    assert (ts["epoch"], ts["batch"]) == ((1, 2) if checkpoint_every else (1, 0))
+    assert (ts["epoch"], ts["batch"]) == ((1, 1) if checkpoint_every else (1, 0))
     resumed = run(_opts(data, tmp_path / "cut", checkpoint_every=checkpoint_every, resume=True))
     _same_result(whole, resumed)
     assert _strip(whole_out / "train_log.jsonl") == _strip(tmp_path / "cut" / "train_log.jsonl")
@@ -288,6 +290,8 @@ def test_finetune_on_the_real_layout_keeps_only_bags_with_every_needed_modality(
     assert not all(torch.equal(a, b) for a, b in zip(start.audio.parameters(), tuned.audio.parameters(), strict=True))
     res = run(_opts(root, tmp_path / "ftv", checkpoint=str(ckpt_vision), epochs=1))    # the dataset's annotation.txt
     assert sum(res["splits"][s]["n"] for s in ("train", "val", "test")) == n_annotated   # no audio needed
+    assert set(res["test"]["per_task"]) == {"push", "pour"}                           # the test split holds both
+    assert res["test"]["overall"]["n"] == res["splits"]["test"]["n"]
     with pytest.raises(ValueError, match="no audio branch"):
         run(_opts(root, tmp_path / "bad", checkpoint=str(ckpt_vision), freeze="audio"))
 
