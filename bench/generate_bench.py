@@ -372,9 +372,9 @@ def measure_episode(robot: str, task: str, seed: int, out: Path, limit: bool, na
         cam = _helper("limit_cam", env, lambda: LimitCamera(env))
         render_s = cam.time_frames(RECORDER.frames)
         write_s = write_raw(out / "raw", ep)
-        row.update(limit_step_s=step_s, limit_render_s=render_s, limit_write_s=write_s,
-                   limit_s=step_s + render_s + write_s, replay_err=err, ratio=row["episode_s"] / (step_s + render_s
-                                                                                                  + write_s))
+        total = step_s + render_s + write_s
+        row.update(limit_step_s=step_s, limit_render_s=render_s, limit_write_s=write_s, limit_s=total,
+                   replay_err=err, ratio=row["episode_s"] / total)
     if naive:
         cam = _helper("naive_cam", env, lambda: NaiveCamera(env, 224))
         idx = np.unique(np.linspace(0, len(RECORDER.controls) - 1, min(naive_samples, len(RECORDER.controls)))
@@ -592,6 +592,7 @@ def _run(args, report: dict) -> None:
                     rows.append(r)
                     print(f"  {robot} {task} seed {seed}: {r['episode_s']:.2f} s, {r['steps']} steps"
                           + (f", limit {r['limit_s']:.2f} s" if "limit_s" in r else ""), flush=True)
+                close_all()   # one env (and its bench cameras) alive at a time
         report["episodes"] = rows
         table = _mean_rows(rows)
         print(f"\nEpisode wall seconds (224x224 RGB-D at 10 fps + audio, no injection, seeds "
