@@ -342,15 +342,16 @@ def test_dataloader_batches(gen_fx):
     assert batch["label"].shape == (3,) and len(batch["task"]) == 3
 
 
-def test_low_resolution_generated_frames_are_resized(tmp_path):
-    fx = make_generated_like_fixture(tmp_path / "sim", n_frames=16)
-    for png in (fx.root / L.RGB_DIR).rglob("*.png"):
+def test_low_resolution_generated_frames_are_resized(gen_fx, tmp_path):
+    root = tmp_path / "sim"
+    shutil.copytree(gen_fx.root, root)
+    for png in (root / L.RGB_DIR).rglob("*.png"):
         Image.open(png).resize((64, 64)).save(png)
-    for tif in (fx.root / L.DEPTH_DIR).rglob("*.tiff"):
+    for tif in (root / L.DEPTH_DIR).rglob("*.tiff"):
         tifffile.imwrite(tif, tifffile.imread(tif)[:64, :64])
-    item = FailureDataset(fx.root, split="all")[0]
+    item = FailureDataset(root, split="all")[0]
     assert item["rgb"].shape == (8, 3, 224, 224) and item["depth"].shape == (8, 1, 224, 224)
-    native = FailureDataset(fx.root, split="all", preprocess=PreprocessConfig(image_size=None))[0]
+    native = FailureDataset(root, split="all", preprocess=PreprocessConfig(image_size=None))[0]
     assert native["rgb"].shape == (8, 3, 64, 64)
 
 
@@ -478,8 +479,8 @@ def test_reference_config_differs_from_the_default_only_where_documented():
 
 # ---- annotation names: <bag> and <bag>_<suffix> --------------------------------------------------
 
-def test_suffixed_names_read_like_plain_ones(tmp_path):
-    suffixed = make_generated_like_fixture(tmp_path / "suffixed")
+def test_suffixed_names_read_like_plain_ones(gen_fx, tmp_path):
+    suffixed = gen_fx                                   # the fixture's default names: <bag>_<seed>
     plain = make_generated_like_fixture(tmp_path / "plain", names="plain")
     assert L.annotation_path(suffixed.root, "place").read_text().splitlines()[1] == "1_0,1,1.2"
     assert L.annotation_path(plain.root, "place").read_text().splitlines()[1] == "1,1,1.2"
