@@ -39,6 +39,13 @@ def _valid_episode(task="pour", seed=1, failure=None, **kw):
     return ep
 
 
+@pytest.fixture(scope="module")
+def named(tmp_path_factory) -> dict:
+    """make_generated_like_fixture with plain and with suffixed annotation names, by name form; read, never changed."""
+    base = tmp_path_factory.mktemp("named")
+    return {names: make_generated_like_fixture(base / names, names=names) for names in ("plain", "suffixed")}
+
+
 def _cfg(tmp_path, **kw):
     base = dict(tasks="pour,push", n=4, out=str(tmp_path / "data"), size=32, workers=1, seed=5)
     return GenerateConfig(**{**base, **kw})
@@ -431,7 +438,7 @@ def test_dataset_json_records_whether_the_reference_crop_applies(tmp_path):
     assert writer.reference_crop(224)["padding"] == round(1 - 4 * 64 / 224 ** 2, 4) == 0.9949
 
 
-def test_stats_on_the_released_label_files_the_real_layout_and_plain_names(tmp_path):
+def test_stats_on_the_released_label_files_the_real_layout_and_plain_names(tmp_path, named):
     released = dataset_stats(LABELS)
     assert released["source"] == "annotation" and released["total"]["n"] == 252
     assert {t: (r["success"], r["failure"]) for t, r in released["tasks"].items()} == {
@@ -441,13 +448,12 @@ def test_stats_on_the_released_label_files_the_real_layout_and_plain_names(tmp_p
     real = make_real_fixture(tmp_path / "real", n_frames=3)
     assert {t: r["n"] for t, r in dataset_stats(real.root)["tasks"].items()} == {"push": 3, "pour": 3}
     for names in ("plain", "suffixed"):
-        fx = make_generated_like_fixture(tmp_path / names, names=names)          # labels from annotation.txt alone
-        stats = dataset_stats(fx.root)
+        stats = dataset_stats(named[names].root)                                  # labels from annotation.txt alone
         assert stats["source"] == "annotation" and stats["total"]["n"] == 8 and stats["tasks"]["place"]["failure"] == 2
         assert stats["tasks"]["place"]["onset"]["median"] == pytest.approx(1.2)
 
 
-def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, monkeypatch):
+def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, monkeypatch, named):
     calls = []
     fake_plot = types.ModuleType("fino_sim.sensors.audio_plot")
     def plot_audio(audio, sr, events, path, title=None, onset=None):
@@ -469,10 +475,10 @@ def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, m
     show_episode(released, "pour/11", tmp_path / "show")
     assert calls[-1] == ("pour/11: FAILURE", None)
     for names in ("plain", "suffixed"):
-        fx = make_generated_like_fixture(tmp_path / names, names=names)
-        show_episode(fx.root, "place/3_2" if names == "suffixed" else "place/3", tmp_path / names / "show")
+        root = named[names].root
+        show_episode(root, "place/3_2" if names == "suffixed" else "place/3", tmp_path / names / "show")
         assert calls[-1] == ("place/3: FAILURE", pytest.approx(1.2))
-        contact_sheet(fx.root, n=3, out_path=tmp_path / names / "sheet.png")
+        contact_sheet(root, n=3, out_path=tmp_path / names / "sheet.png")
 
 
 def test_the_summary_line_warns_when_the_reference_crop_does_not_fit(tmp_path):
