@@ -132,8 +132,8 @@ def test_config_validation(field, value, match):
 def test_tiny_batch_overfits_to_near_zero_loss():
     """Every branch learns: 4 clips of 2 frames (one convLSTM step after the first) are fitted exactly.
 
-    The loss falls below 0.01 by step 10-17 (seeds 0-5 measured); 60 steps leave the batch-norm running statistics
-    time to follow, so the eval-mode loss is as low.
+    The loss falls below 0.01 by step 9-17 (torch seeds 0-7 measured); 40 steps leave the batch-norm running
+    statistics time to follow, so the eval-mode loss is as low (at most 0.002 on those seeds).
     """
     torch.manual_seed(0)
     cfg = replace(TINY, dropout=0.0, n_first=1, n_last=1)
@@ -141,7 +141,7 @@ def test_tiny_batch_overfits_to_near_zero_loss():
     x = _inputs(cfg, b=4, seed=3)
     y = torch.tensor([0, 1, 1, 0])
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
-    for _ in range(60):
+    for _ in range(40):
         opt.zero_grad()
         loss = nn.functional.cross_entropy(model(**x), y)
         loss.backward()
