@@ -9,7 +9,7 @@ indexes, so a run killed at any moment and re-run ends with the same files as an
 uninterrupted run.
 
 Memory: a worker keeps one built env (:data:`ENVS_PER_WORKER`; a Baxter env with its camera holds
-~300 MB, five of them pushed a worker past 2.5 GB) and the jobs run in blocks of
+~300 MB: five of them took a worker to 2.2 GB) and the jobs run in blocks of
 :data:`BLOCK_PER_WORKER` episodes per worker of one task, tasks in turn, so that a worker rebuilds an
 env about once per block. The main process keeps of each episode only what the indexes need (its
 meta record without the audio events, which run to ~0.5 MB of JSON for a pour).
