@@ -234,19 +234,26 @@ def _outside_pytest(folder: Path, test_source: str, *args, env_extra=None) -> tu
 def test_a_session_without_the_fixtures_imports_neither_fino_sim_nor_mujoco(tmp_path):
     root = Path(__file__).resolve().parents[1]
     assert not tmp_path.resolve().is_relative_to(root)
-    proc, record = _outside_pytest(tmp_path / "user", """
-        import os
+    # `pytest --help` runs beside the session below: two independent processes, so the wait is for one
+    helper = subprocess.Popen([sys.executable, "-m", "pytest", "--help"], cwd=tmp_path, stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True)
+    try:
+        proc, record = _outside_pytest(tmp_path / "user", """
+            import os
 
-        def test_plain_code():
-            assert os.environ["FINO_SIM_CACHE"].endswith("my-cache")   # --fino-cache reached the session
-    """, "--fino-cache", str(tmp_path / "my-cache"))
+            def test_plain_code():
+                assert os.environ["FINO_SIM_CACHE"].endswith("my-cache")   # --fino-cache reached the session
+        """, "--fino-cache", str(tmp_path / "my-cache"))
+        help_text = helper.communicate(timeout=300)[0]
+    finally:
+        if helper.poll() is None:
+            helper.kill()
+            helper.wait()
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert record["plugin"] is True, ("the fino_sim plugin (entry point pytest11 -> fino_sim_pytest) was not "
                                       "loaded: is fino-sim installed (pip install -e '.[test]')?")
     assert record["modules"] == [] and record["MUJOCO_GL"] is None, record
     assert record["cache_env"] is None      # restored when the session ended
-    help_text = subprocess.run([sys.executable, "-m", "pytest", "--help"], cwd=tmp_path, capture_output=True,
-                               text=True, timeout=300).stdout
     assert "--fino-cache=DIR" in help_text
 
 
