@@ -28,7 +28,8 @@ def gen_fx(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def gen640(tmp_path_factory):
-    return make_generated_like_fixture(tmp_path_factory.mktemp("gen640") / "sim", size=640)
+    """640x480 frames, 11 a bag (the fixture's phases need at least 9; its default 16 cost a second more to write)."""
+    return make_generated_like_fixture(tmp_path_factory.mktemp("gen640") / "sim", size=640, n_frames=11)
 
 
 def assert_reference_tensors_match(root, walk) -> int:
