@@ -45,15 +45,19 @@ class EpisodeRecorder:
         self.step_times.append(t)
 
     def arrays(self) -> dict:
-        """The recording as arrays, keyed by :class:`fino_sim.episode.Episode` field names."""
+        """The recording as arrays, keyed by :class:`fino_sim.episode.Episode` field names.
+
+        The frame lists then hold views into the returned frame arrays instead of their own copies
+        (:func:`_stack_in_place`), so that the frames are in memory once, not twice, until the next reset.
+        """
         h, w = self.frame_shape
-        rgb = np.stack(self.rgb) if self.rgb else np.zeros((0, h, w, 3), np.uint8)
-        depth = np.stack(self.depth) if self.depth else np.zeros((0, h, w), np.uint16)
+        rgb = _stack_in_place(self.rgb) if self.rgb else np.zeros((0, h, w, 3), np.uint8)
+        depth = _stack_in_place(self.depth) if self.depth else np.zeros((0, h, w), np.uint16)
         stamps = self.stamps[: len(rgb)] if self.rgb else self.stamps
         return {
             "rgb": rgb, "depth": depth, "timestamps": np.asarray(stamps, float),
             "proprio": np.asarray(self.proprio, np.float32), "actions": np.asarray(self.actions, np.float32),
-            "arm_rgb": np.stack(self.arm_rgb) if self.arm_rgb else None,
+            "arm_rgb": _stack_in_place(self.arm_rgb) if self.arm_rgb else None,
             "audio": self.audio, "audio_events": list(self.audio_events),
             "step_times": np.asarray(self.step_times, float),
         }
@@ -61,3 +65,18 @@ class EpisodeRecorder:
     def phases(self, end: float) -> dict[str, tuple[float, float]]:
         """Phase name -> (start, end) seconds from the expert's stages; the last phase runs to ``end``."""
         return phase_spans(self.stages, end)
+
+
+def _stack_in_place(frames: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(frames)``, filled frame by frame while each list entry is swapped for its view into the
+    result: every frame's own copy is freed as soon as it is copied, so the frames never take twice their
+    memory (~63 MB for a Baxter pour's 224x224 RGB-D), and the list still reads the same values."""
+    first = frames[0]
+    out = np.empty((len(frames), *first.shape), dtype=first.dtype)
+    for i, frame in enumerate(frames):
+        if frame.shape != first.shape or frame.dtype != first.dtype:
+            raise ValueError(f"frame {i} is {frame.dtype} {frame.shape}, frame 0 is {first.dtype} {first.shape}: "
+                             "every frame of a stream must have the same shape and dtype")
+        out[i] = frame
+        frames[i] = out[i]
+    return out
