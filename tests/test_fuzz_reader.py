@@ -273,12 +273,23 @@ def test_the_cases_are_at_least_30_different_corruptions(templates, tmp_path):
     assert len(by_result) >= 30
 
 
+@pytest.fixture(scope="module")
+def work(templates, tmp_path_factory) -> dict[str, Path]:
+    """One working copy of each template for the corruption cases; each case restores it first (``_restore``)."""
+    base = tmp_path_factory.mktemp("fuzz-work")
+    out = {}
+    for kind, t in templates.items():
+        out[kind] = base / kind
+        shutil.copytree(t.root, out[kind])
+    return out
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_corruption_gives_a_clear_error_or_a_reported_skip(case, templates, tmp_path):
+def test_corruption_gives_a_clear_error_or_a_reported_skip(case, templates, work):
     kind, corrupt, key = CASES[case]
     template = templates[kind]
-    root = tmp_path / "data"
-    shutil.copytree(template.root, root)
+    root = work[kind]
+    _restore(template.root, root)                              # whatever the case before left
     offending = str(corrupt(root))
     kw = dict(split="all", check="content")
     with warnings.catch_warnings():
@@ -290,12 +301,16 @@ def test_corruption_gives_a_clear_error_or_a_reported_skip(case, templates, tmp_
         with pytest.raises(DatasetError):
             FailureDataset(root, on_error="skip", **kw)
         return
+    # skipping, read over the corrupted bag's task (every case corrupts one task; the other task's bags are the
+    # template's in every case, and reading them each time doubled the cost)
+    task = key.split("/")[0]
     with pytest.warns(SkippedBagsWarning) as caught:
-        ds = FailureDataset(root, on_error="skip", **kw)
+        ds = FailureDataset(root, tasks=task, on_error="skip", **kw)
     reasons = [r for t, b, r in ds.skipped if f"{t}/{b}" == key]
     assert len(reasons) == 1 and offending in reasons[0], f"{case}: {ds.skipped}"
     assert any(key in str(w.message) for w in caught)
-    assert key not in {r.key for r in ds.episodes}
-    known_gap = sum(1 for e in template.episodes if not e.has_audio)
-    expected = len(template.episodes) - known_gap - (0 if key == "place/9" or "line" in key else 1)
+    assert key not in {r.key for r in ds.episodes} and ds.tasks == (task,)
+    in_task = [e for e in template.episodes if e.task == task]
+    known_gap = sum(1 for e in in_task if not e.has_audio)
+    expected = len(in_task) - known_gap - (0 if key == "place/9" or "line" in key else 1)
     assert len(ds) == expected
