@@ -103,8 +103,8 @@ def fake_data(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def real_data(tmp_path_factory) -> Path:
-    """make_real_fixture's FAILURE-like dataset (pour/12 has no WAV), read by the tests, never changed."""
-    return make_real_fixture(tmp_path_factory.mktemp("evalreal") / "real").root
+    """make_real_fixture's FAILURE-like dataset (pour/12 has no WAV), 9 frames a bag; read, never changed."""
+    return make_real_fixture(tmp_path_factory.mktemp("evalreal") / "real", n_frames=9).root
 
 
 FAST = EvalConfig(online_steps=5, samplings=3, faults="all")
@@ -163,7 +163,7 @@ def test_loader_truth_matches_what_was_generated(fake_data):
 
 def test_loader_on_real_layout_has_no_onset_and_no_audio_where_the_wav_is_missing(real_data):
     obs, truth = load_episode(real_data, "pour", 12)
-    assert obs.audio is None and obs.rgb.shape == (18, 480, 640, 3)
+    assert obs.audio is None and obs.rgb.shape == (9, 480, 640, 3)
     assert truth.label == 1 and truth.onset is None and truth.failure_types is None and not truth.generated
     obs, truth = load_episode(real_data, "push", 4)
     assert obs.audio is not None and truth.label == 0
@@ -531,6 +531,10 @@ def test_cli_eval_writes_the_report_and_exits_1_on_a_failed_episode(fake_data, t
     assert rc == 0 and "always-failure: weighted F1" in out.out
     assert (tmp_path / "a" / "report.md").exists() and (tmp_path / "a" / "faults.png").exists()
     monkeypatch.syspath_prepend(str(Path(__file__).parent))
+    import fino_sim.eval.report as report_module
+
+    drawn = []      # the plots were drawn above; this run is about the failed episode and the exit status
+    monkeypatch.setattr(report_module, "write_plots", lambda report, out: drawn.append(out) or {})
     rc = main(
         [
             "eval",
@@ -549,7 +553,7 @@ def test_cli_eval_writes_the_report_and_exits_1_on_a_failed_episode(fake_data, t
     )
     out = capsys.readouterr()
     assert rc == 1 and "episode failed: episode place/" in out.err and "raised ZeroDivisionError" in out.err
-    assert json.loads((tmp_path / "b" / "report.json").read_text())["failed"]
+    assert json.loads((tmp_path / "b" / "report.json").read_text())["failed"] and drawn == [tmp_path / "b"]
     rc = main(["eval", "--detector", "always-failure", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "c")])
     assert rc == 2 and "no such dataset folder" in capsys.readouterr().err
 
