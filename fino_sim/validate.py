@@ -6,6 +6,10 @@ severity): rates are shares of all ``n`` episodes (success + failure + invalid =
 dominant type is the most frequent *primary* failure type (``failure_types[0]``) among the
 failure episodes, "s/ep" is the wall time of one episode in a worker with the env already built
 (building costs seconds once per process and is reported separately).
+
+Memory: a worker keeps one built env (:data:`ENVS_PER_WORKER`; a Baxter env holds ~150-300 MB, one per
+task took a worker past 1.5 GB) and the jobs run in blocks of :data:`SEEDS_PER_WORKER` seeds per worker
+of one task, tasks in turn (:func:`plan_jobs`), so that a worker rebuilds an env about once per block.
 """
 from __future__ import annotations
 
@@ -24,6 +28,11 @@ MIN_CLEAN_SUCCESS = 0.90      # without injection, per task
 MIN_FAILURE_AT_FULL = 0.90    # at severity 1.0, per (task, mode)
 MAX_INVALID = 0.01            # over every episode run
 FULL_SEVERITY = 1.0
+#: Built envs a worker keeps (the least recently used is dropped when it builds another).
+ENVS_PER_WORKER = 1
+#: Consecutive seeds of one task per worker, each with every condition, before the next task's turn: a
+#: Baxter env build (5-20 s) then costs a worker a few % of its block (4-7 episodes of 2-15 s per seed).
+SEEDS_PER_WORKER = 5
 
 
 # ----------------------------------------------------------------------------- argument parsing
@@ -73,7 +82,20 @@ def _options(robot: str) -> dict:
 
 
 def run_job(job: tuple) -> dict:
-    """One validation episode: ``(task, mode or None, severity or None, seed, robot)`` -> outcome record."""
+    """One validation episode: ``(task, mode or None, severity or None, seed, robot)`` -> outcome record.
+
+    The process keeps at most :data:`ENVS_PER_WORKER` envs, and hands the episode's freed memory back to
+    the OS after it.
+    """
+    from . import rollout
+
+    with rollout.env_cache_limit(ENVS_PER_WORKER):
+        record = _run_episode(job)
+    rollout.release_memory(collect=False)   # no full collection: 0.2-0.6 s with an env built
+    return record
+
+
+def _run_episode(job: tuple) -> dict:
     from .failures import FailureSpec
     from .rollout import make_env, run_episode
 
@@ -90,12 +112,22 @@ def run_job(job: tuple) -> dict:
             "build_s": t1 - t0, "wall_s": t2 - t1}
 
 
-def plan_jobs(tasks: Iterable[str], seeds: int, robot: str, severities: Sequence[float]) -> list[tuple]:
-    """Every episode of a validation run, seed by seed, each seed with every task and condition, so a run
-    stopped early has logged every (task, mode) about equally often (a worker keeps one env per task)."""
+def plan_jobs(tasks: Iterable[str], seeds: int, robot: str, severities: Sequence[float],
+              workers: int = 1) -> list[tuple]:
+    """Every episode of a validation run, in blocks of ``SEEDS_PER_WORKER * workers`` consecutive seeds of
+    one task, the tasks in turn (one block of each, then the next block of each); within a block seed by
+    seed, each seed with every condition of the task.
+
+    A worker holding one env then rebuilds it about once per block, and a run stopped early has logged
+    every mode of a task about equally often and every task to within a block.
+    """
     tasks = list(tasks)
+    workers = _check_int("workers", workers)
     conditions = {task: [(None, None)] + [(m, s) for m in MODES[task] for s in severities] for task in tasks}
-    return [(task, mode, sev, seed, robot) for seed in range(seeds) for task in tasks for mode, sev in conditions[task]]
+    block = SEEDS_PER_WORKER * workers
+    return [(task, mode, sev, seed, robot)
+            for start in range(0, seeds, block) for task in tasks
+            for seed in range(start, min(start + block, seeds)) for mode, sev in conditions[task]]
 
 
 _KEY = ("task", "mode", "severity", "seed", "robot")
@@ -190,7 +222,7 @@ def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = DEFAULT_
     workers = _check_int("workers", workers)
     if backend is None:
         backend = LocalBackend(workers, initializer=quiet_robosuite_logs)
-    results = _run_all(plan_jobs(tasks, seeds, robot, severities), backend, progress, log)
+    results = _run_all(plan_jobs(tasks, seeds, robot, severities, workers), backend, progress, log)
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         groups.setdefault((r["task"], r["mode"], r["severity"]), []).append(r)
