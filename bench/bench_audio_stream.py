@@ -71,17 +71,36 @@ def at_commit(commit: str, folder: Path) -> types.SimpleNamespace:
 
 
 # ---- the recorded episode ------------------------------------------------------------------------
+def snapshot(kind: str, data) -> tuple:
+    """What ContactLogger.record / prime read of ``data``, copied."""
+    d = getattr(data, "_data", data)
+    c = d.contact
+    return (kind, float(d.time), int(d.ncon), int(d.nefc), c.geom.copy(), c.pos.copy(), c.frame.copy(),
+            c.efc_address.copy(), c.dim.copy(), d.efc_force.copy(), d.cvel.copy(), d.subtree_com.copy())
+
+
 def record(task: str, robot: str, seed: int) -> dict:
+    """The expert episode's logs, and every state the contact logger was given (to replay it)."""
     from fino_sim.rollout import make_env
+    from fino_sim.sensors import contacts as contacts_mod
 
     env = make_env(task, robot=robot, render=False, audio=True)
-    env.reset(seed=seed)
-    while not env.done:
-        env.step(env.expert_action())
+    cls, states = contacts_mod.ContactLogger, []
+    saved = cls.record, cls.prime
+    cls.record = lambda self, data: (states.append(snapshot("record", data)), saved[0](self, data))[1]
+    cls.prime = lambda self, data: (states.append(snapshot("prime", data)), saved[1](self, data))[1]
+    try:
+        env.reset(seed=seed)
+        while not env.done:
+            env.step(env.expert_action())
+    finally:
+        cls.record, cls.prime = saved
     log = env._contacts.to_arrays()
     t, q, g = env._robot_sound.to_arrays()
     return {"log": {f.name: getattr(log, f.name) for f in dataclasses.fields(log)},
-            "robot": (t, q, g), "duration": float(env.time), "task": task, "robot_name": robot, "seed": seed}
+            "robot": (t, q, g), "duration": float(env.time), "task": task, "robot_name": robot, "seed": seed,
+            "model": env._contacts.model, "materials": dict(env._materials), "states": states,
+            "substeps": int(round(env.dt / env._contacts.dt))}
 
 
 def contact_log(impl, rec: dict, t_end: float = np.inf):
@@ -172,6 +191,53 @@ def bench_replay(impls: list, rec: dict, repeats: int) -> None:
             print(f"  seed {r}: today vs base samples {compare(b[0], n[0])}; events equal: {b[1] == n[1]}")
 
 
+# ---- the contact logger, replayed ----------------------------------------------------------------
+class State:
+    """A stand-in for MjData with the fields the contact logger reads, from a :func:`snapshot`."""
+
+    def __init__(self, snap: tuple):
+        (_, self.time, self.ncon, self.nefc, geom, pos, frame, addr, dim, self.efc_force, self.cvel,
+         self.subtree_com) = snap
+        self.contact = types.SimpleNamespace(geom=geom, pos=pos, frame=frame, efc_address=addr, dim=dim)
+
+
+def replay_logger(impl, rec: dict, states: list):
+    """The logger fed the recorded states, ``to_arrays`` after every control step (as the stream asks)."""
+    logger = impl.contacts.ContactLogger(rec["model"], rec["materials"], rng=np.random.default_rng(0))
+    t0, n = time.process_time(), 0
+    for kind, state in states:
+        if kind == "prime":
+            logger.prime(state)
+            continue
+        logger.record(state)
+        n += 1
+        if n % rec["substeps"] == 0:
+            logger.to_arrays()
+    log = logger.to_arrays()
+    return time.process_time() - t0, log
+
+
+def same_log(a, b) -> bool:
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+
+
+def bench_logger(impls: list, rec: dict, repeats: int) -> None:
+    states = [(s[0], State(s)) for s in rec["states"]]
+    n_rec = sum(kind == "record" for kind, _ in states)
+    best, logs = {}, {}
+    for _ in range(repeats):
+        for impl in impls:
+            t, logs[impl.name] = replay_logger(impl, rec, states)
+            best[impl.name] = min(best.get(impl.name, np.inf), t)
+    dur = rec["duration"]
+    row = "  ".join(f"{name}: {1e3 * t / dur:7.1f}" for name, t in best.items())
+    ratio = f"  (base / today {best[impls[0].name] / best[impls[-1].name]:.2f}x)" if len(impls) > 1 else ""
+    print(f"  contact logger, replayed ({n_rec} substeps, to_arrays per control step): ms per episode second  "
+          f"{row}{ratio}")
+    if len(impls) > 1:
+        print(f"  contact logs equal: {same_log(logs[impls[0].name], logs[impls[-1].name])}")
+
+
 # ---- in the env ----------------------------------------------------------------------------------
 class Clock:
     """CPU seconds per category of the wrapped methods; a wrapped call inside another is its own category's."""
@@ -256,15 +322,15 @@ def main() -> None:
     if a.repeats < 1:
         ap.error(f"--repeats must be >= 1, got {a.repeats}")
     path = a.log or Path(tempfile.gettempdir()) / f"fino_audio_episode_{a.task}_{a.robot}_{a.seed}.pkl"
-    if path.exists():
-        rec = pickle.loads(path.read_bytes())
-    else:
+    rec = pickle.loads(path.read_bytes()) if path.exists() else None
+    if rec is None or "states" not in rec:
         print(f"recording {a.task} {a.robot} seed {a.seed} into {path} ...", flush=True)
         rec = record(a.task, a.robot, a.seed)
         path.write_bytes(pickle.dumps(rec))
     with tempfile.TemporaryDirectory() as tmp:
         impls = ([at_commit(a.base, Path(tmp))] if a.base else []) + [today()]
         bench_replay(impls, rec, a.repeats)
+        bench_logger(impls, rec, a.repeats)
         if a.env:
             bench_env(impls, a.task, a.robot, a.seed, a.repeats)
 

@@ -313,3 +313,78 @@ def test_contact_logger_observes_without_changing_the_physics():
     log = logger.to_arrays()
     hit = set(log.impact_body1.tolist()) | set(log.impact_body2.tolist())
     assert set(range(2, m.nbody)) <= hit, sorted(set(range(2, m.nbody)) - hit)   # bodies 2.. are the 16 beads
+
+
+def test_sincos_is_sin_and_cos_to_rounding():
+    from fino_sim.sensors.dsp import sincos
+
+    rng = np.random.default_rng(0)
+    small = np.linspace(-7.0, 7.0, 20001)
+    large = rng.uniform(-1e6, 1e6, 20000)
+    s, c = sincos(small)
+    assert np.abs(s - np.sin(small)).max() < 4e-15 and np.abs(c - np.cos(small)).max() < 4e-15
+    s, c = sincos(large)  # plus the rounding of the argument itself: |x| * 2.2e-16
+    assert np.abs(s - np.sin(large)).max() < 3e-10 and np.abs(c - np.cos(large)).max() < 3e-10
+
+
+@pytest.mark.parametrize("length", [3, 640, 641, 11000])
+def test_convolver_any_grouping_gives_the_same_frames_and_the_convolution(length):
+    from fino_sim.sensors.dsp import Convolver
+
+    rng = np.random.default_rng(length)
+    h = rng.standard_normal(length) * np.exp(-np.arange(length) / 2000)
+    x = rng.standard_normal((300, 80))
+    whole = Convolver(h, 80).frames(x)
+    one = Convolver(h, 80)
+    by_frame = np.array([one(row) for row in x])
+    parts, conv, j = [], Convolver(h, 80), 0
+    while j < len(x):  # blocks of 0..24 frames, across the tail's 8-frame grid
+        n = int(rng.integers(0, 25))
+        parts.append(conv.frames(x[j:j + n]))
+        j += n
+    assert np.array_equal(whole, by_frame) and np.array_equal(whole, np.concatenate(parts)[:len(x)])
+    ref = np.convolve(x.ravel(), h)[:x.size].reshape(x.shape)
+    assert np.abs(whole - ref).max() < 1e-12 * np.abs(h).sum()
+
+
+def test_robot_sound_log_grows_and_gives_the_entries_since_a_time():
+    log = RobotSoundLog()
+    for k in range(150):  # past the first capacity (64)
+        log.append(k * 0.05, -np.arange(7.0) * k, [0.01 * k, -0.01 * k])
+    t, q, g = log.to_arrays()
+    assert len(log) == 150 and q.shape == (150, 7) and np.array_equal(q[:, 1], np.arange(150.0))
+    assert np.allclose(g, 0.02 * np.arange(150)) and np.allclose(t, 0.05 * np.arange(150))
+    ts, qs, gs = log.since(5.0)
+    assert np.array_equal(ts, t[t >= 5.0]) and np.array_equal(qs, q[t >= 5.0]) and np.array_equal(gs, g[t >= 5.0])
+    q[0, 1] = 99.0  # to_arrays gives copies
+    assert log.to_arrays()[1][0, 1] == 0.0
+    with pytest.raises(ValueError, match="before the previous step"):
+        log.append(1.0, np.zeros(7))
+    with pytest.raises(ValueError, match="not finite"):
+        log.append(8.0, np.full(7, np.nan))
+
+
+@pytest.mark.sim
+def test_contact_log_asked_every_control_step_equals_the_log_asked_once():
+    """to_arrays grows its arrays as entries come: asked after every control step (as the stream
+    does) or once at the end, the log is the same, and its arrays are read-only."""
+    logs = []
+    for every_step in (True, False):
+        m, d = box_scene(0.08, (8.0, -5.0))
+        logger = ContactLogger(m, {0: "table", 1: "wood"}, rng=np.random.default_rng(3))
+        for k in range(int(1.2 / m.opt.timestep)):
+            if 0.5 < d.time < 0.9:
+                d.qvel[0] = 0.15  # pushed along the table: slides
+            mujoco.mj_step(m, d)
+            logger.record(d)
+            if every_step and k % SUBSTEPS == SUBSTEPS - 1:
+                logger.to_arrays()
+        logs.append(logger.to_arrays())
+    a, b = logs
+    assert a.n_impacts >= 1 and a.n_slides >= 10
+    for name in ("impact_time", "impact_body1", "impact_impulse", "impact_pos", "slide_time", "slide_body2",
+                 "slide_force", "slide_speed"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.all(np.diff(a.impact_time) >= 0)
+    with pytest.raises(ValueError, match="read-only"):
+        a.slide_force[0] = 0.0

@@ -211,3 +211,29 @@ def test_impact_logged_after_its_step_ends_is_still_rendered_in_full():
     ref, ref_events = synthesize(full, None, 0.5, np.random.default_rng(0))
     assert np.array_equal(joined(blocks, audio), ref) and events == ref_events
     assert [e["kind"] for e in events] == ["bead", "bead"]
+
+
+def test_hand_made_log_streamed_in_any_blocks_equals_offline():
+    """Impacts, slides and a moving arm, streamed in blocks from 0 to 900 ms (longer than one
+    internal pass), equal the offline render bit for bit."""
+    from test_audio import hand_log
+
+    log = hand_log([(0.0995, 0, 1, 2.0), (0.3, 0, 2, 1.0), (0.3004, 1, 2, 0.5), (1.2, 0, 1, 3.0)])
+    t = np.arange(0.4, 1.0, 0.002)  # bead A slides on the table 0.4-1.0 s (0.2 N, 0.1 m/s), a gap at 0.7 s
+    t = t[np.abs(t - 0.7) > 0.01]
+    log = dataclasses.replace(log, slide_time=t, slide_body1=np.zeros(len(t), np.int32),
+                              slide_body2=np.ones(len(t), np.int32), slide_force=np.full(len(t), 0.2),
+                              slide_speed=np.full(len(t), 0.1))
+    robot = robot_log(1.6, 0)
+    ref, ref_events, ref_info = synthesize(log, robot, 1.6, np.random.default_rng(7), return_info=True)
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        t_ends, t_end = [], 0.0
+        while t_end < 1.6:
+            t_end = min(t_end + float(rng.choice([0.0, 0.0031, 0.05, rng.uniform(0.0, 0.9)])), 1.6)
+            t_ends.append(t_end)
+        blocks, (audio, events, info) = stream(log, robot, t_ends, 7)
+        assert np.array_equal(np.concatenate(blocks), ref) and np.array_equal(audio, ref)
+        assert events == ref_events and info == ref_info
+    kinds = [e["kind"] for e in ref_events]
+    assert kinds.count("slide") == 2 and kinds.count("bead") == 4 and "robot" in kinds

@@ -37,6 +37,12 @@ from .materials import load_materials
 EDGE_RADIUS_M = 0.005
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b of (n, 3) arrays: the operations of ``np.cross`` without its axis handling."""
+    a0, a1, a2, b0, b1, b2 = a[:, 0], a[:, 1], a[:, 2], b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
 @dataclass
 class ContactLog:
     """Everything the synthesizer needs, as plain arrays (index = MuJoCo body id)."""
@@ -166,6 +172,10 @@ class ContactLogger:
         self._views = None
         self._imp: list[tuple] = []
         self._slides: list[np.ndarray] = []
+        # to_arrays' arrays, grown as entries come (rows of impacts in time order; slide columns)
+        self._imp_rows, self._imp_done = np.zeros((0, 10)), 0
+        self._slide_cols, self._slide_bodies, self._n_slides, self._slides_done = \
+            np.zeros((3, 0)), np.zeros((2, 0), np.int32), 0, 0
 
     # ---- per substep: capture only; the pair logic runs vectorised over buffered substeps -------
     def record(self, data: mujoco.MjData) -> None:
@@ -211,8 +221,9 @@ class ContactLogger:
             ok = (j[None, :] < rows[:, None]) & (addr[:, None] >= 0)
             efc = np.where(ok, data.efc_force[np.where(ok, addr[:, None] + j, 0)], 0.0).sum(1)
             efc = np.r_[efc, 0.0]  # indexed below by contact number instead of efc row
-        self._buf.append((t, c.geom.copy(), c.pos.copy(), c.frame.copy(), c.efc_address.copy(), efc,
-                          cvel.copy(), com.copy()))
+        # four copies: (geom1, geom2, efc address), (position, normal), efc forces, (cvel, subtree_com)
+        self._buf.append((t, np.concatenate((c.geom, c.efc_address[:, None]), axis=1),
+                          np.concatenate((c.pos, c.frame[:, :3]), axis=1), efc, np.concatenate((cvel, com), axis=1)))
 
     def _flush(self, log: bool = True) -> None:
         if not self._buf:
@@ -221,34 +232,34 @@ class ContactLogger:
         counts = np.array([len(b[1]) for b in buf])
         step = np.repeat(np.arange(len(buf)), counts)
         times = np.array([b[0] for b in buf])
-        geom = np.concatenate([b[1] for b in buf])
-        addr = np.concatenate([b[4] for b in buf])
+        ga = np.concatenate([b[1] for b in buf])
+        geom, addr = ga[:, :2], ga[:, 2]
         cg = self._geom_c[geom]
         keep = (cg[:, 0] >= 0) & (cg[:, 1] >= 0) & (addr >= 0)
         if not keep.any():
             return
-        if self._elliptic or all(len(b[5]) == 0 for b in buf):
+        if self._elliptic or all(len(b[3]) == 0 for b in buf):
             row = addr
         else:  # pyramidal: efc holds one summed force per contact (see _capture)
             row = np.concatenate([np.arange(n) for n in counts])
-        efc_len = np.array([len(b[5]) for b in buf])
-        efc = np.concatenate([b[5] for b in buf] + [np.zeros(1)])
+        efc_len = np.array([len(b[3]) for b in buf])
+        efc = np.concatenate([b[3] for b in buf] + [np.zeros(1)])
         row = row + np.repeat(np.cumsum(efc_len) - efc_len, counts)
-        pos = np.concatenate([b[2] for b in buf])
-        nrm = np.concatenate([b[3] for b in buf])[:, :3]
+        pn = np.concatenate([b[2] for b in buf])
+        pos, nrm = pn[:, :3], pn[:, 3:]
         if not keep.all():
             pos, nrm, step, cg, geom, row = pos[keep], nrm[keep], step[keep], cg[keep], geom[keep], row[keep]
         fn = efc[row]
         # Point velocities v(p) = v + w x (p - c), from the com-based cvel [w, v] about c = subtree_com
         # of the body's root; per body and substep v0 = v - w x c is the velocity field at the origin.
         nb = self.model.nbody
-        cvel = np.concatenate([b[6] for b in buf])          # (S * nbody, 6)
-        com = np.concatenate([b[7] for b in buf])           # (S * nbody, 3)
+        bodies = np.concatenate([b[4] for b in buf])        # (S * nbody, 9): cvel, subtree_com
+        cvel, com = bodies[:, :6], bodies[:, 6:]
         w = cvel[:, :3]
-        v0 = cvel[:, 3:] - np.cross(w, com[self._root_rows(len(buf))])
+        v0 = cvel[:, 3:] - _cross(w, com[self._root_rows(len(buf))])
         base = step * nb
         i1, i2 = self._geom_body[geom[:, 0]] + base, self._geom_body[geom[:, 1]] + base
-        vrel = v0[i2] - v0[i1] + np.cross(w[i2] - w[i1], pos)
+        vrel = v0[i2] - v0[i1] + _cross(w[i2] - w[i1], pos)
         vn = np.einsum("ij,ij->i", vrel, nrm)              # normal points from geom1 to geom2
         approach = -vn
         vt = np.sqrt(np.maximum(np.einsum("ij,ij->i", vrel, vrel) - vn * vn, 0.0))
@@ -256,17 +267,18 @@ class ContactLogger:
         key = lo * self._nc + hi
         order = np.argsort(key * len(buf) + step, kind="stable")
         gk = (key * len(buf) + step)[order]
-        starts = np.flatnonzero(np.r_[True, gk[1:] != gk[:-1]])
-        ends = np.r_[starts[1:], len(order)]
+        starts = np.flatnonzero(np.concatenate(([True], gk[1:] != gk[:-1])))
+        ends = np.append(starts[1:], len(order))
         pair, gstep = key[order[starts]], step[order[starts]]
         t = times[gstep]
         app = np.maximum.reduceat(approach[order], starts)
         fsum = np.add.reduceat(fn[order], starts)
         vts = np.add.reduceat(vt[order], starts) / (ends - starts)
-        first = np.r_[True, pair[1:] != pair[:-1]]         # first group of its pair in this batch
-        last = np.r_[pair[1:] != pair[:-1], True]
-        t_prev = np.where(first, self._last_seen[pair], np.r_[-np.inf, t[:-1]])
-        s_prev = np.where(first, self._prev_speed[pair], np.r_[0.0, app[:-1]])
+        change = pair[1:] != pair[:-1]
+        first = np.concatenate(([True], change))            # first group of its pair in this batch
+        last = np.concatenate((change, [True]))
+        t_prev = np.where(first, self._last_seen[pair], np.concatenate(([-np.inf], t[:-1])))
+        s_prev = np.where(first, self._prev_speed[pair], np.concatenate(([0.0], app[:-1])))
         gap = t - t_prev
         new = gap > self.apart_s + 0.5 * self.dt
         s_prev = np.where(gap < 1.5 * self.dt, s_prev, 0.0)
@@ -315,20 +327,63 @@ class ContactLogger:
 
     # ---- results -----------------------------------------------------------------------------
     def to_arrays(self) -> ContactLog:
-        """The impacts (time-sorted) and slides collected so far."""
+        """The impacts (time-sorted) and slides collected so far.
+
+        The arrays are read-only views of buffers the logger grows as it logs (each call costs what
+        was logged since the previous one); the body lists and arrays are copies.
+        """
         self._flush()
         log = ContactLog(list(self.body_names), list(self.body_materials), self._body_mass.copy(),
                          self._body_size.copy(), self.dt)
-        if self._imp:
-            a = np.asarray(sorted(self._imp), np.float64)
+        self._merge_impacts()
+        self._merge_slides()
+        if self._imp_done:
+            a = self._imp_rows[:self._imp_done]
             log.impact_time, log.impact_speed, log.impact_impulse = a[:, 0], a[:, 3], a[:, 4]
             log.impact_body1, log.impact_body2 = a[:, 1].astype(np.int32), a[:, 2].astype(np.int32)
             log.impact_mass, log.impact_radius, log.impact_pos = a[:, 5], a[:, 6], a[:, 7:10]
-        if self._slides:
-            s = np.concatenate(self._slides, axis=1)
-            log.slide_time, log.slide_force, log.slide_speed = s[0], s[3], s[4]
-            log.slide_body1, log.slide_body2 = s[1].astype(np.int32), s[2].astype(np.int32)
+        if self._n_slides:
+            n, c, b = self._n_slides, self._slide_cols, self._slide_bodies
+            log.slide_time, log.slide_force, log.slide_speed = c[0, :n], c[1, :n], c[2, :n]
+            log.slide_body1, log.slide_body2 = b[0, :n], b[1, :n]
+        for f in ("impact_time", "impact_speed", "impact_impulse", "impact_mass", "impact_radius", "impact_pos",
+                  "slide_time", "slide_force", "slide_speed", "slide_body1", "slide_body2"):
+            getattr(log, f).flags.writeable = False
         return log
+
+    def _merge_impacts(self) -> None:
+        """Bring the impact rows up to date: sorted (time, bodies, ...) like ``sorted(self._imp)``."""
+        new = self._imp[self._imp_done:]
+        if not new:
+            return
+        new = sorted(new)
+        if self._imp_done and tuple(self._imp_rows[self._imp_done - 1]) > tuple(np.asarray(new[0], np.float64)):
+            new, self._imp_done = sorted(self._imp), 0  # an entry earlier than the last one: sort them all
+        rows = np.asarray(new, np.float64)
+        n = self._imp_done + len(rows)
+        if n > len(self._imp_rows):
+            grown = np.zeros((max(n, 2 * len(self._imp_rows), 16), 10))
+            grown[:self._imp_done] = self._imp_rows[:self._imp_done]
+            self._imp_rows = grown
+        self._imp_rows[self._imp_done:n] = rows
+        self._imp_done = n
+
+    def _merge_slides(self) -> None:
+        """Bring the slide columns up to date with the chunks logged since the previous call."""
+        chunks = self._slides[self._slides_done:]
+        if not chunks:
+            return
+        self._slides_done = len(self._slides)
+        s = np.concatenate(chunks, axis=1)
+        n0, n = self._n_slides, self._n_slides + s.shape[1]
+        if n > self._slide_cols.shape[1]:
+            cap = max(n, 2 * self._slide_cols.shape[1], 256)
+            cols, bodies = np.zeros((3, cap)), np.zeros((2, cap), np.int32)
+            cols[:, :n0], bodies[:, :n0] = self._slide_cols[:, :n0], self._slide_bodies[:, :n0]
+            self._slide_cols, self._slide_bodies = cols, bodies
+        self._slide_cols[:, n0:n] = s[[0, 3, 4]]
+        self._slide_bodies[:, n0:n] = s[1:3].astype(np.int32)
+        self._n_slides = n
 
     @property
     def log(self) -> ContactLog:

@@ -220,12 +220,10 @@ class AudioStream:
         B = self.block
         if robot_log is None or not len(robot_log):
             return np.zeros(0, np.int64), None, None
-        rt, rq, rg = robot_log.to_arrays()
-        if self.robot.n_joints is None:
-            self.robot.setup(rq.shape[1])
         # the times are nondecreasing: only the entries from one block before k0 on can apply from k0 on
-        i0 = int(np.searchsorted(rt, (k0 - B - 1) / self.fs))
-        rt, rq, rg = rt[i0:], rq[i0:], rg[i0:]
+        rt, rq, rg = robot_log.since((k0 - B - 1) / self.fs)
+        if self.robot.n_joints is None:
+            self.robot.setup(robot_log.to_arrays()[1].shape[1])
         r_at = -(-np.round(rt * self.fs).astype(np.int64) // B) * B
         rsel = np.flatnonzero((r_at >= k0) & (r_at < k1))
         return r_at[rsel], rq[rsel], rg[rsel]

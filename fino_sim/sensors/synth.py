@@ -29,6 +29,7 @@ measure are in ``docs/audio_calibration.md``.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, fields
 from typing import Any, Optional
@@ -159,6 +160,12 @@ class RobotSoundLog:
 
     def __len__(self) -> int:
         return self._n
+
+    def since(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, joint speeds, finger speeds) of the entries at time >= ``t``: read-only views, not copies."""
+        n = self._n
+        i = int(np.searchsorted(self._t[:n], t)) if n else 0
+        return self._t[i:n], self._q[i:n] if self._q is not None else np.zeros((0, 0)), self._g[i:n]
 
     def to_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Copies of (times, joint speeds (steps, joints), finger speeds)."""
@@ -322,6 +329,7 @@ class ContactSound:
         self.hold = int(round(2.5 * log.timestep * self.fs))
         a = math.exp(-1.0 / (self.cfg.scrape_smooth_s * self.fs))  # one-pole smoothing
         self.smooth = Filter(np.array([[1.0 - a, 0.0, 0.0, 1.0, -a, 0.0]]))
+        self.smooth_pole = a
         self.names = list(log.body_names)
 
     def voice_of(self, log, b: int) -> int:
@@ -388,15 +396,15 @@ class ContactSound:
         """Runs of audible slide entries per pair (a gap over 2.5 substeps ends a run); a run sounds
         once it has travelled ``min_slide_distance_m``."""
         dt, cfg = float(log.timestep), self.cfg
-        for i, k in zip(idx, at, strict=True):
-            b1, b2 = int(log.slide_body1[i]), int(log.slide_body2[i])
+        cols = (log.slide_body1[idx].tolist(), log.slide_body2[idx].tolist(), log.slide_time[idx].tolist(),
+                log.slide_force[idx].tolist(), log.slide_speed[idx].tolist(), np.asarray(at).tolist())
+        for b1, b2, t, f, v, k in zip(*cols, strict=True):
             pair = self.pairs.get((b1, b2))
             if pair is None:
                 ma, mb = self.mats[log.body_materials[b1]], self.mats[log.body_materials[b2]]
                 self.voice_of(log, b1), self.voice_of(log, b2)
                 pair = self.pairs[b1, b2] = SlidingPair(b1, b2, ma, mb, cfg,
                                                         np.random.default_rng([self.scrape_seed, b1, b2]))
-            t, f, v = float(log.slide_time[i]), float(log.slide_force[i]), float(log.slide_speed[i])
             run = pair.run
             if run is not None and t - run["last"] > 2.5 * dt:
                 self.close_run(pair, self.events)
@@ -411,7 +419,7 @@ class ContactSound:
             run["sum_f"] += f
             run["sum_v"] += v
             run["heard"] = run["heard"] or run["dist"] >= cfg.min_slide_distance_m
-            pair.sched.append((int(k), v, f) if run["heard"] else (int(k), 0.0, 0.0))
+            pair.sched.append((k, v, f) if run["heard"] else (k, 0.0, 0.0))
             pair.live = True
 
     def close_run(self, pair: SlidingPair, events: list) -> None:
@@ -446,16 +454,19 @@ class ContactSound:
             m += 1
         pts, pair.sched = [pair.held] + pair.sched[:m], pair.sched[m:]
         pair.held = pts[-1]
+        heard = [p[0] for p in pts if p[1] or p[2]]  # entries whose targets are not zero
+        if not (heard or pair.zi.any()):
+            pair.live = bool(pair.sched) or end - pair.held[0] < hold
+            return
         at = np.array([p[0] for p in pts])
         vf = np.array([[p[1] for p in pts], [p[2] for p in pts]])
-        heard = at[(vf != 0).any(axis=0)]  # entries whose targets are not zero
         j = 0
         while j < self.n_frames:
             if not pair.zi.any():  # at rest: skip to the first frame a heard entry's hold reaches
-                i = np.searchsorted(heard, a + j * F - hold, side="right")
+                i = bisect.bisect_right(heard, a + j * F - hold)
                 if i == len(heard) or heard[i] >= end:
                     break
-                j = max(j, (int(heard[i]) - a) // F)
+                j = max(j, (heard[i] - a) // F)
             k = min(j + self.SCRAPE_WINDOW, self.n_frames)
             n = np.arange(a + j * F, a + k * F)
             ix = np.searchsorted(at, n, side="right") - 1
@@ -479,12 +490,20 @@ class ContactSound:
         """The pair's smoothed targets (whole frames), its state carried in ``pair.zi``.
 
         At the end of a frame whose targets end at zero a state below 1e-12 is set to zero (the
-        decay has ended). The filter runs in one call up to each such frame end (the same numbers as
-        frame by frame); frames at rest with zero targets stay zero.
+        decay has ended). Where that can happen the filter runs in one call up to each such frame end
+        (the same numbers as frame by frame); frames at rest with zero targets stay zero.
         """
         F = self.frame
         n_frames = target.shape[1] // F
         quiet = ~target[:, F - 1::F].any(axis=0)
+        # one pass first; the state after a sample is pole * output, so the frame ends where it may
+        # have fallen below 1e-12 show in the output: only then frame end by frame end
+        z0 = pair.zi.copy()
+        out = self.smooth(target, pair.zi)
+        level = np.abs(out[:, F - 1::F]).max(axis=0) * self.smooth_pole
+        if not (quiet & (level > 0.0) & (level < 2e-12)).any():
+            return out
+        pair.zi[:] = z0
         out = np.zeros_like(target)
         j = 0
         while j < n_frames:
@@ -509,10 +528,10 @@ class ContactSound:
             if pair.live:
                 self._scrape(pair)
         out = np.zeros(n)
+        excited = self.exc[:, :n].any(axis=1).tolist()
         for v, voice in enumerate(self.voices):
-            x = self.exc[v, :n]
-            if voice.live or x.any():
-                out += voice.frames(x.reshape(m, F)).ravel()
+            if voice.live or excited[v]:
+                out += voice.frames(self.exc[v, :n].reshape(m, F)).ravel()
         return out
 
 
@@ -583,6 +602,9 @@ class RobotSound:
         self.phase_sum = np.zeros(n_joints + 1)
         self.index = np.arange(float(self.block))
         self.count = self.index + 1.0
+        self._ramp: tuple = (None,)   # (a - n0, rows [1, r], rows [1, i + 1, cumsum(r)]) of the last block
+        self.whine_amp32 = self.whine_amp.astype(np.float32)
+        self.tone_poly32 = self.tone_poly.astype(np.float32)
         self.grip_on = False
 
     def block_out(self, a: int, q: Optional[np.ndarray], g: Optional[np.ndarray]) -> np.ndarray:
@@ -610,12 +632,16 @@ class RobotSound:
             return out  # standing still: silent (and the phases stay put)
         # every speed ramps with the same r = min((n - n0) / ramp, 1): s = s0 + (target - s0) * r, and its
         # running sum over the block is phase_sum + (i + 1) * s0 + (target - s0) * cumsum(r)[i]
-        r = np.minimum((self.index + float(a - self.n0)) / self.ramp, 1.0)
-        rsum = np.cumsum(r)
+        if self._ramp[0] != a - self.n0:  # in the envs every entry starts a ramp at a block start
+            r = np.minimum((self.index + float(a - self.n0)) / self.ramp, 1.0)
+            one = np.ones(size)
+            self._ramp = (a - self.n0, np.stack([one, r]), np.stack([one, self.count, np.cumsum(r)]))
+        ramp, sums = self._ramp[1:]
+        r, rsum = ramp[1], sums[2]
         self.phase_sum = ps + size * s0 + d * rsum[-1]
         noise = self.noise(a, size)
         if joints:
-            out += self._whine(s0[:-1], d[:-1], ps[:-1], r, rsum, noise[0])
+            out += self._whine(s0[:-1], d[:-1], ps[:-1], ramp, sums, noise[0])
         if fingers:
             sg = s0[-1] + d[-1] * r
             env_g = self.grip_amp * np.minimum(sg / cfg.gripper_ref_speed, 3.0) ** 0.8
@@ -624,43 +650,44 @@ class RobotSound:
             out += env_g * (sin1 * (1.0 + 0.8 * cos1) + 0.3 * noise[1])  # sin x + 0.4 sin 2x + noise
         return out
 
-    def _whine(self, s0, d, ps, r, rsum, noise) -> np.ndarray:
-        """The joints' gear whine and motor noise over a block (speeds s0 + d * r, running sums ps + ...).
+    def _whine(self, s0, d, ps, ramp, sums, noise) -> np.ndarray:
+        """The joints' gear whine and motor noise over a block: speeds [s0, d] @ ``ramp`` (rows 1, r)
+        and running sums [ps, s0, d] @ ``sums`` (rows 1, i + 1, cumsum(r)).
 
-        The tones are computed in single precision from phases reduced to [-pi, pi] in double precision:
+        The tones are computed in single precision from phases reduced to one cycle in double precision:
         a relative error ~1e-7 on a sound ~40 dB under full scale (~1e-9 of full scale), for a quarter of
         the cost of double precision's pow, sin and cos.
         """
-        cfg, fs = self.cfg, self.fs
-        ref = cfg.whine_ref_speed
-        x = np.minimum((s0 / ref)[:, None] + (d / ref)[:, None] * r, 3.0).astype(np.float32)
-        with np.errstate(divide="ignore"):  # a joint at rest: log(0) = -inf, its level exp(-inf) = 0
-            level = np.exp(np.log(x) * np.float32(0.8))
-        k = self.whine_k[:, 0]
-        phase = (k * ps + self.phase0)[:, None] + (k * s0)[:, None] * self.count + (k * d)[:, None] * rsum
-        phase -= (2 * np.pi) * np.rint(phase * (0.5 / np.pi))
-        phase = phase.astype(np.float32)
+        ref, fs = self.cfg.whine_ref_speed, self.fs
+        x = np.minimum((np.stack([s0, d], axis=1) / ref) @ ramp, 3.0).astype(np.float32)
+        # a joint at rest (x = 0) gets level 1e-24 instead of 0: a floor that keeps log finite
+        level = np.exp(np.log(np.maximum(x, np.float32(1e-30))) * np.float32(0.8))
+        k = self.whine_k[:, 0] / (2 * np.pi)
+        cycles = np.stack([k * ps + self.phase0 / (2 * np.pi), k * s0, k * d], axis=1) @ sums
+        cycles -= np.rint(cycles)
+        phase = cycles.astype(np.float32) * np.float32(2 * np.pi)
         sin1, cos1 = np.sin(phase), np.cos(phase)
         if self.harm_c.max() * max(float(s0.max()), float((s0 + d).max())) < 0.45 * fs:
             # sum_h harm_h sin(h x) = sin(x) P(cos x), P evaluated by Horner's rule
-            poly = self.tone_poly.astype(np.float32)
+            poly = self.tone_poly32
             p = poly[0] * cos1 + poly[1]
             for coef in poly[2:]:
                 p = p * cos1 + coef
             tone = sin1 * p
         else:  # harmonics above the band are dropped where they are
-            s = s0[:, None] + d[:, None] * r
+            s = s0[:, None] + d[:, None] * ramp[1]
             parts = [sin1, np.float32(2.0) * cos1 * sin1]
             while len(parts) < len(self.harm):
                 parts.append(np.float32(2.0) * cos1 * parts[-1] - parts[-2])
             tone = np.zeros(phase.shape, np.float32)
             for h, part in enumerate(parts):
                 tone += np.float32(self.harm[h]) * part * (self.harm_c[h] * s < 0.45 * fs)
-        amp = self.whine_amp.astype(np.float32)
-        whine = np.einsum("j,ji,ji->i", amp, level, tone).astype(np.float64)
+        amp = self.whine_amp32
+        whine = np.einsum("j,ji,ji->i", amp, level, tone)
         # broadband motor noise 6 dB under the whine's RMS
-        power = np.einsum("j,ji,ji->i", amp * amp, level, level).astype(np.float64)
-        return whine + (0.5 * math.sqrt(self.harm_pow)) * np.sqrt(power) * noise
+        power = np.einsum("j,ji,ji->i", amp * amp, level, level)
+        return (whine + np.float32(0.5 * math.sqrt(self.harm_pow)) * np.sqrt(power) * noise.astype(np.float32)
+                ).astype(np.float64)
 
     def events(self, robot_log: Optional[RobotSoundLog], n: int) -> list[dict[str, Any]]:
         """``robot`` (arm moving) and ``gripper`` (fingers moving) events of the first ``n`` samples."""
