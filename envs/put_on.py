@@ -89,7 +89,7 @@ class PutOnEnv(FinoTaskEnv):
     def _monitor(self, t):
         self._drop_update(self._drop, "pick", t)
         held, resting = self._finger_contact(self._drop.body)
-        self.expert.integrate = not (held and resting)  # a cube set down high must not be pushed into the stack
+        self.expert.integrate_z = not (held and resting)  # a cube set down high is not pushed into the stack
         pos = self.scene.body_pos("pick")
         self._settle.update(t, pos, self.dt)
         for mon in self._tower:

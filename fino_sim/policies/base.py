@@ -71,9 +71,10 @@ class Expert:
         self._from = (np.asarray(start_pos, float), start_rot)
         self._done_at = None
         self._bias = np.zeros(3)
-        #: integral action on/off; a task turns it off while the held object rests on its support,
-        #: where the residual is the object's, not the arm's, and integrating it pushes the support
-        self.integrate = True
+        #: vertical integral action on/off; a task turns it off while the held object rests on its
+        #: support, where the height residual is the object's, not the arm's, and integrating it
+        #: pushes the support down (the horizontal residual is still integrated: it centres the object)
+        self.integrate_z = True
         self._last_eef = None
         self._next(0.0)
 
@@ -119,10 +120,12 @@ class Expert:
             pos, rot, grip = p0 + (w.pos - p0) * a, self._slerp(a), w.grip
             settled = (eef_pos is not None and t - self._t_start >= self._move
                        and self._speed(eef_pos) < self.settled_speed)
-            if settled and self.integrate:
+            if settled:
                 # integral action on the steady residual (robosuite's OSC leaves Baxter short of its
                 # targets), only once the arm has settled: integrating its lag makes it overshoot
-                self._bias = np.clip(self._bias + self.ki * (w.pos - np.asarray(eef_pos)), -0.03, 0.03)
+                step = self.ki * (w.pos - np.asarray(eef_pos))
+                step[2] *= self.integrate_z
+                self._bias = np.clip(self._bias + step, -0.03, 0.03)
             pos = pos + self._bias
         else:
             w = self.waypoints[-1]
