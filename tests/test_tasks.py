@@ -1,9 +1,12 @@
 """The task registry is the one source of every per-task table, and registrations are checked."""
 from __future__ import annotations
 
+import ast
 import importlib
+import importlib.util
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import pytest
@@ -54,14 +57,37 @@ def test_gym_ids_are_registered_with_the_lazy_entry_point(name):
     assert spec.kwargs["task"] == name
 
 
+def _class_task_name(module: str, cls_name: str):
+    """The ``task_name = "..."`` literal of class ``cls_name`` in ``module``'s source, read without importing it
+    (an env module imports robosuite); None when the module has no such class or attribute."""
+    spec = importlib.util.find_spec(module)
+    assert spec is not None and spec.origin, f"no module {module}"
+    tree = ast.parse(Path(spec.origin).read_text())
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef) and node.name == cls_name:
+            for stmt in node.body:
+                if (isinstance(stmt, ast.Assign) and [getattr(t, "id", None) for t in stmt.targets] == ["task_name"]
+                        and isinstance(stmt.value, ast.Constant)):
+                    return stmt.value.value
+    return None
+
+
 @pytest.mark.parametrize("name", list(REGISTRY))
 def test_entry_point_names_the_task_env_and_expert(name):
+    """The entry point's module defines the env class with this task's name (its source, not imported: the fast suite
+    loads no robosuite; the sim test below imports them), and the expert module has the expert's functions."""
     task = REGISTRY[name]
     module, cls_name = task.env.split(":")
-    cls = getattr(importlib.import_module(module), cls_name)
-    assert cls.task_name == name
+    assert _class_task_name(module, cls_name) == name
     expert = importlib.import_module(task.expert)
     assert callable(expert.sample_params) and callable(expert.plan)
+
+
+@pytest.mark.sim
+def test_entry_points_import_the_task_env_classes():
+    for name, task in REGISTRY.items():
+        module, cls_name = task.env.split(":")
+        assert getattr(importlib.import_module(module), cls_name).task_name == name
 
 
 def test_importing_fino_sim_loads_neither_mujoco_nor_the_envs():
