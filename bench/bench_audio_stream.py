@@ -12,7 +12,8 @@ CPU seconds, best of ``--repeats``, the two taking turns:
 
 * offline: ``synthesize(log, robot, duration, rng)``;
 * streamed: an ``AudioStream`` advanced once per 20 Hz control step, as the env does, with the log as
-  it stood at each step (entries before the step's end) and the robot log growing step by step.
+  it stood at each step (entries before the step's end) and the robot log growing step by step;
+  the implementations take turns at every step, so that both see the same load.
 
 It prints ms per episode second for each and the ratio base / today, and whether today's samples
 equal the base's (bit for bit, or the largest difference of the float32 samples) and the stream
@@ -135,22 +136,34 @@ def offline(impl, rec: dict, seed: int):
     return time.process_time() - t0, audio, events
 
 
-def streamed(impl, rec: dict, seed: int):
+def streamed(impls: list, rec: dict, seed: int) -> list:
+    """Each implementation's stream advanced once per control step; the implementations take turns
+    at every step (so that both see the same load on a shared machine). Per implementation:
+    (CPU seconds, audio, blocks)."""
     dur = rec["duration"]
     ends = np.arange(1, int(round(dur / CONTROL_DT)) + 1) * CONTROL_DT
-    live = LiveLog([contact_log(impl, rec, t) for t in ends])
     rt, rq, rg = rec["robot"]
-    t0 = time.process_time()
-    stream, robot, n = impl.audio.AudioStream(np.random.default_rng(seed)), impl.synth.RobotSoundLog(), 0
-    blocks = []
+    runs = []
+    for impl in impls:
+        live = LiveLog([contact_log(impl, rec, t) for t in ends])
+        runs.append([impl, live, impl.audio.AudioStream(np.random.default_rng(seed)), impl.synth.RobotSoundLog(),
+                     0, 0.0, []])
     for k, t in enumerate(ends):
-        while n < len(rt) and rt[n] <= t + 1e-9:  # the env logs the step's speeds, then advances the stream
-            robot.append(rt[n], rq[n], rg[n])
-            n += 1
-        live.k = k
-        blocks.append(stream.advance(live, robot, t))
-    audio, events, _ = stream.finish(dur)
-    return time.process_time() - t0, audio, blocks
+        for run in runs if k % 2 else runs[::-1]:
+            impl, live, stream, robot, n, _, blocks = run
+            t0 = time.process_time()
+            while n < len(rt) and rt[n] <= t + 1e-9:  # the env logs the step's speeds, then advances the stream
+                robot.append(rt[n], rq[n], rg[n])
+                n += 1
+            live.k = k
+            blocks.append(stream.advance(live, robot, t))
+            run[4], run[5] = n, run[5] + time.process_time() - t0
+    out = []
+    for _, _, stream, _, _, spent, blocks in runs:
+        t0 = time.process_time()
+        audio = stream.finish(dur)[0]
+        out.append((spent + time.process_time() - t0, audio, blocks))
+    return out
 
 
 def compare(a: np.ndarray, b: np.ndarray) -> str:
@@ -170,9 +183,9 @@ def bench_replay(impls: list, rec: dict, repeats: int) -> None:
     best = {(i.name, kind): np.inf for i in impls for kind in ("offline", "streamed")}
     out = {}
     for r in range(repeats):
-        for impl in impls:
-            t_off, audio, events = offline(impl, rec, seed=r)
-            t_str, audio_s, blocks = streamed(impl, rec, seed=r)
+        offlines = [offline(impl, rec, seed=r) for impl in impls]
+        for impl, (t_off, audio, events), (t_str, audio_s, blocks) in zip(impls, offlines, streamed(impls, rec, r),
+                                                                           strict=True):
             best[impl.name, "offline"] = min(best[impl.name, "offline"], t_off)
             best[impl.name, "streamed"] = min(best[impl.name, "streamed"], t_str)
             cat = np.concatenate(blocks)

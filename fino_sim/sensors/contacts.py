@@ -16,9 +16,10 @@ MuJoCo's soft-contact force (which spreads an impact over ~10 steps); the body m
 Slides: pairs touching at consecutive substeps whose mean tangential speed exceeds
 ``min_slide_speed`` give one sample (time, pair, summed normal force, tangential speed).
 
-Cost: ``record`` only copies the contact arrays and the materialed bodies' ``cvel`` /
-``subtree_com`` (a few numpy calls); every ``FLUSH_STEPS`` substeps (and in ``to_arrays``) the
-buffered substeps are processed together, vectorised over all their contacts.
+Cost: ``record`` only copies the contact arrays and the bodies' ``cvel`` / ``subtree_com`` (four
+copies); every ``FLUSH_STEPS`` substeps (and in ``to_arrays``) the buffered substeps are processed
+together, vectorised over all their contacts. ``to_arrays`` appends what was logged since its
+previous call to growing arrays and returns read-only views of them.
 
 Timing: after ``mj_step`` the contacts and velocities describe the state at ``data.time - dt``;
 an impact's time is drawn uniformly inside the substep before that state (the contact began

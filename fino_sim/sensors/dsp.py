@@ -6,6 +6,7 @@ computed in one go, bit for bit, whatever the block lengths.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable, Optional
 
@@ -91,8 +92,15 @@ class Filter:
 
 def band_filter(lo: float, hi: float, fs: int) -> Filter:
     """2nd-order Butterworth band-pass whose output is unit RMS for unit white noise."""
+    sos, scale = _band_design(float(lo), float(hi), int(fs))
+    return Filter(sos.copy(), scale)
+
+
+@functools.lru_cache(maxsize=32)
+def _band_design(lo: float, hi: float, fs: int) -> tuple[np.ndarray, float]:
+    """The band-pass's sections and output scale (the fixed-band filters are designed once a process)."""
     sos = signal.butter(2, [lo, hi], btype="bandpass", fs=fs, output="sos")
-    return Filter(sos, 1.0 / noise_gain(sos))
+    return sos, 1.0 / noise_gain(sos)
 
 
 class ChunkedSource:

@@ -7,6 +7,11 @@ distance), so the samples of each control step can be emitted as it ends and the
 blocks equal the offline signal (:func:`synthesize`) bit for bit. The dry sources go through the
 room (:func:`~fino_sim.sensors.dsp.room_ir`), the microphone gain, the background is added, and
 the microphone's band limits come last.
+
+The frames a call needs are computed together, in passes of at most ``MAX_BLOCK_FRAMES``: each
+source vectorized over the pass (the log entries handed over in frame order, state decisions taken
+at frame ends), so that every frame is the same function of the state carried into it whatever
+the grouping of frames into calls.
 """
 from __future__ import annotations
 
@@ -99,7 +104,7 @@ class AudioStream:
     def advance(self, contact_log, robot_log: Optional[RobotSoundLog], t_end: float) -> np.ndarray:
         if self.finished:
             raise RuntimeError("AudioStream.advance: the stream is finished")
-        if not np.isfinite(t_end):
+        if not math.isfinite(t_end):
             raise ValueError(f"AudioStream.advance: t_end must be finite, got {t_end!r}")
         if self.latency is None:
             log = _arrays(contact_log)
@@ -150,7 +155,7 @@ class AudioStream:
     def _emit(self, k_end: int) -> np.ndarray:
         k0 = self.n_emitted
         self.n_emitted = k_end
-        return np.clip(self.signal[k0:k_end], -1.0, 1.0).astype(np.float32)
+        return np.minimum(np.maximum(self.signal[k0:k_end], -1.0), 1.0).astype(np.float32)
 
     #: frames computed in one pass at most (a longer request is computed in such blocks: the same numbers)
     MAX_BLOCK_FRAMES = 50
@@ -206,6 +211,8 @@ class AudioStream:
         # entry not yet consumed when the same logger (or ContactLog) comes back
         same = self._slide_scan[0] is contact_log and len(log.slide_time) >= self._slide_scan[1]
         s0 = self._slide_scan[1] if same else 0
+        if len(log.slide_time) - s0 <= 64:  # a control step's few entries: in Python, the same selection
+            return self._slides_owed_few(contact_log, log, s0, k0, k1)
         ts = log.slide_time[s0:]
         s_at = np.round(ts * self.fs).astype(np.int64)
         inside = np.flatnonzero((s_at >= k0) & (s_at < k1)
@@ -214,6 +221,20 @@ class AudioStream:
         self._slide_scan = (contact_log, s0 + (int(later[0]) if len(later) else len(ts)))
         order = np.lexsort((log.slide_body2[s0 + inside], log.slide_body1[s0 + inside], ts[inside]))
         return s0 + inside[order], s_at[inside[order]]
+
+    def _slides_owed_few(self, contact_log, log, s0: int, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+        cols = zip(log.slide_time[s0:].tolist(), log.slide_force[s0:].tolist(), log.slide_speed[s0:].tolist(),
+                   log.slide_body1[s0:].tolist(), log.slide_body2[s0:].tolist(), strict=True)
+        rows, later = [], None
+        for i, (t, f, v, b1, b2) in enumerate(cols):
+            k = round(t * self.fs)  # ties to even, as np.round
+            if k >= k1:
+                later = i if later is None else later
+            elif k >= k0 and f * v >= self.cfg.min_slide_power_w:
+                rows.append((t, b1, b2, s0 + i, k))
+        self._slide_scan = (contact_log, s0 + (later if later is not None else len(log.slide_time) - s0))
+        rows.sort(key=lambda r: r[:3])  # stable, as lexsort
+        return np.array([r[3] for r in rows], np.int64), np.array([r[4] for r in rows], np.int64)
 
     def _robot_owed(self, robot_log: Optional[RobotSoundLog], k0: int, k1: int) -> tuple:
         """Robot log entries applied in [k0, k1): each from the first block start at or after round(t*fs)."""

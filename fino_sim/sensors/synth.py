@@ -140,12 +140,12 @@ class RobotSoundLog:
         self._g = np.zeros(0)
 
     def append(self, t: float, qvel, gripper=0.0) -> None:
-        q = np.abs(np.asarray(qvel, np.float64).ravel())
+        q = np.abs(np.asarray(qvel, np.float64)).ravel()
         if self._q is not None and q.shape != self._q.shape[1:]:
             raise ValueError(f"RobotSoundLog.append: qvel has {q.size} joints, earlier steps had {self._q.shape[1]}")
         if self._n and t < self._t[self._n - 1]:
             raise ValueError(f"RobotSoundLog.append: time {t} is before the previous step {self._t[self._n - 1]}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise ValueError(f"RobotSoundLog.append: qvel at t={t} is not finite: {q}")
         if self._q is None or self._n == len(self._t):  # full: double the capacity
             size = max(2 * self._n, 64)
@@ -155,7 +155,7 @@ class RobotSoundLog:
             self._t, self._q, self._g = t_, q_, g_
         n = self._n
         self._t[n], self._q[n] = float(t), q
-        self._g[n] = float(np.abs(np.asarray(gripper, np.float64)).sum())
+        self._g[n] = abs(float(gripper)) if np.ndim(gripper) == 0 else float(np.abs(gripper).sum())
         self._n = n + 1
 
     def __len__(self) -> int:
@@ -178,9 +178,15 @@ class RobotSoundLog:
 # ---------------------------------------------------------------------------------------------
 # Contacts: modal voices excited by impacts and slides
 # ---------------------------------------------------------------------------------------------
-def hertz_tau(log, mats: dict[str, Material], i: np.ndarray) -> np.ndarray:
-    """Hertz contact duration (s) of impacts ``i`` of the contact log, clipped to 20 us..5 ms."""
-    body_comp = np.array([mats[m].hertz_compliance if m else np.nan for m in log.body_materials])
+def body_compliance(log, mats: dict[str, Material]) -> np.ndarray:
+    """Per body of the contact log: its material's Hertz compliance (nan without a material)."""
+    return np.array([mats[m].hertz_compliance if m else np.nan for m in log.body_materials])
+
+
+def hertz_tau(log, mats: dict[str, Material], i: np.ndarray, body_comp: Optional[np.ndarray] = None) -> np.ndarray:
+    """Hertz contact duration (s) of impacts ``i`` of the contact log, clipped to 20 us..5 ms
+    (``body_comp``: :func:`body_compliance` of the log, when already known)."""
+    body_comp = body_compliance(log, mats) if body_comp is None else body_comp
     estar = 1.0 / (body_comp[log.impact_body1[i]] + body_comp[log.impact_body2[i]])
     v = np.maximum(log.impact_speed[i], 1e-3)
     tau = 2.87 * (log.impact_mass[i] ** 2 / (log.impact_radius[i] * estar ** 2 * v)) ** 0.2
@@ -256,6 +262,7 @@ class ModalVoice:
         # steps run first, the stops are found after (and the steps redone from the first one)
         zs = np.zeros((m + 1, K), complex)
         zs[0] = self.z
+        rows, xq_rows = list(zs), list(xq)  # views, indexed in the loop below without numpy's indexing
         live, pf, j = self.live, self.p_frame, 0
         while j < m:
             if not (live or hit[j:].any()):
@@ -263,7 +270,8 @@ class ModalVoice:
             if not live:
                 j += int(np.argmax(hit[j:]))  # silent until the next excitation
             for t in range(j, m):
-                zs[t + 1] = zs[t] * pf + xq[t]
+                np.multiply(rows[t], pf, out=rows[t + 1])
+                rows[t + 1] += xq_rows[t]
             alive = np.abs(self.c * zs[j + 1:]).max(axis=1, initial=0.0) > 1e-9
             stop = np.flatnonzero(~alive & zs[j + 1:].any(axis=1))
             if not len(stop):
@@ -331,6 +339,7 @@ class ContactSound:
         self.smooth = Filter(np.array([[1.0 - a, 0.0, 0.0, 1.0, -a, 0.0]]))
         self.smooth_pole = a
         self.names = list(log.body_names)
+        self.body_comp = body_compliance(log, self.mats)
 
     def voice_of(self, log, b: int) -> int:
         if b in self.body_voice:
@@ -373,7 +382,7 @@ class ContactSound:
     def impacts(self, log, idx: np.ndarray, at: np.ndarray) -> None:
         """Add the pulses of impacts ``idx`` (first samples ``at``, inside the open block) to the excitation."""
         fs, base = self.fs, self.base
-        tau = hertz_tau(log, self.mats, idx)
+        tau = hertz_tau(log, self.mats, idx, self.body_comp)
         start, areas = half_sine_areas(log.impact_time[idx], tau, fs, self.pulse)
         jit = db_to_gain(self.r_imp.normal(0.0, self.cfg.impact_jitter_db, (len(idx), 2)))
         for j, i in enumerate(idx):
@@ -604,6 +613,9 @@ class RobotSound:
         self.count = self.index + 1.0
         self._ramp: tuple = (None,)   # (a - n0, rows [1, r], rows [1, i + 1, cumsum(r)]) of the last block
         self.whine_amp32 = self.whine_amp.astype(np.float32)
+        self.whine_cycles = self.c_joint / self.fs          # phase cycles per sample and rad/s
+        self.phase0_cycles = self.phase0 / (2 * np.pi)
+        self.harm_c_max = float(self.harm_c.max())
         self.tone_poly32 = self.tone_poly.astype(np.float32)
         self.grip_on = False
 
@@ -635,9 +647,10 @@ class RobotSound:
         if self._ramp[0] != a - self.n0:  # in the envs every entry starts a ramp at a block start
             r = np.minimum((self.index + float(a - self.n0)) / self.ramp, 1.0)
             one = np.ones(size)
-            self._ramp = (a - self.n0, np.stack([one, r]), np.stack([one, self.count, np.cumsum(r)]))
+            rows = np.stack([one, r])
+            self._ramp = (a - self.n0, (rows, rows.astype(np.float32)), np.stack([one, self.count, np.cumsum(r)]))
         ramp, sums = self._ramp[1:]
-        r, rsum = ramp[1], sums[2]
+        r, rsum = ramp[0][1], sums[2]
         self.phase_sum = ps + size * s0 + d * rsum[-1]
         noise = self.noise(a, size)
         if joints:
@@ -652,22 +665,28 @@ class RobotSound:
 
     def _whine(self, s0, d, ps, ramp, sums, noise) -> np.ndarray:
         """The joints' gear whine and motor noise over a block: speeds [s0, d] @ ``ramp`` (rows 1, r)
-        and running sums [ps, s0, d] @ ``sums`` (rows 1, i + 1, cumsum(r)).
+        (``ramp[1]``: the rows 1 and r in single precision) and running sums [ps, s0, d] @ ``sums``
+        (rows 1, i + 1, cumsum(r)).
 
         The tones are computed in single precision from phases reduced to one cycle in double precision:
         a relative error ~1e-7 on a sound ~40 dB under full scale (~1e-9 of full scale), for a quarter of
         the cost of double precision's pow, sin and cos.
         """
         ref, fs = self.cfg.whine_ref_speed, self.fs
-        x = np.minimum((np.stack([s0, d], axis=1) / ref) @ ramp, 3.0).astype(np.float32)
-        # a joint at rest (x = 0) gets level 1e-24 instead of 0: a floor that keeps log finite
-        level = np.exp(np.log(np.maximum(x, np.float32(1e-30))) * np.float32(0.8))
-        k = self.whine_k[:, 0] / (2 * np.pi)
-        cycles = np.stack([k * ps + self.phase0 / (2 * np.pi), k * s0, k * d], axis=1) @ sums
+        # the speeds are linear over the block: their extremes are at its ends
+        lo, hi = min(float(s0.min()), float((s0 + d).min())), max(float(s0.max()), float((s0 + d).max()))
+        x = (np.stack([s0, d], axis=1) / ref).astype(np.float32) @ ramp[1]
+        if hi > 3.0 * ref:
+            np.minimum(x, np.float32(3.0), out=x)
+        if lo < 1e-30 * ref:  # a joint at rest (x = 0) gets level 1e-24 instead of 0: log stays finite
+            np.maximum(x, np.float32(1e-30), out=x)
+        level = np.exp(np.log(x) * np.float32(0.8))
+        k = self.whine_cycles
+        cycles = np.stack([k * ps + self.phase0_cycles, k * s0, k * d], axis=1) @ sums
         cycles -= np.rint(cycles)
-        phase = cycles.astype(np.float32) * np.float32(2 * np.pi)
+        phase = np.multiply(cycles, 2 * np.pi, out=np.empty(cycles.shape, np.float32), casting="same_kind")
         sin1, cos1 = np.sin(phase), np.cos(phase)
-        if self.harm_c.max() * max(float(s0.max()), float((s0 + d).max())) < 0.45 * fs:
+        if self.harm_c_max * hi < 0.45 * fs:
             # sum_h harm_h sin(h x) = sin(x) P(cos x), P evaluated by Horner's rule
             poly = self.tone_poly32
             p = poly[0] * cos1 + poly[1]
@@ -675,7 +694,7 @@ class RobotSound:
                 p = p * cos1 + coef
             tone = sin1 * p
         else:  # harmonics above the band are dropped where they are
-            s = s0[:, None] + d[:, None] * ramp[1]
+            s = s0[:, None] + d[:, None] * ramp[0][1]
             parts = [sin1, np.float32(2.0) * cos1 * sin1]
             while len(parts) < len(self.harm):
                 parts.append(np.float32(2.0) * cos1 * parts[-1] - parts[-2])
@@ -746,9 +765,9 @@ class Background:
         k = np.arange(a, a + n)
         bg = self.pink(self.r_room_noise.standard_normal(n))
         u = self.blade * (k / self.fs)
-        u -= np.floor(u)  # the blade tone's phase in cycles, reduced (sin is fast and exact on small arguments)
+        u -= np.floor(u)  # the blade tone's phase in cycles, reduced; its tones in single precision (< 1e-9)
+        x = np.multiply(u, 2 * np.pi, out=np.empty(n, np.float32), casting="same_kind")
         bg += self.fan_scale * (self.fan(self.r_fan.standard_normal(n))
-                                + 0.3 * np.sin(2 * np.pi * u + self.blade_phase)
-                                + 0.15 * np.sin(4 * np.pi * u))
+                                + 0.3 * np.sin(x + np.float32(self.blade_phase)) + 0.15 * np.sin(x + x))
         bg += self._hum(k) if self.hum_table is None else self.hum_table[k % len(self.hum_table)]
         return self.gain * bg + self.self_noise * self.r_self.standard_normal(n)
