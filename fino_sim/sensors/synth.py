@@ -582,6 +582,8 @@ class RobotSound:
         self.noise = ChunkedSource(lambda a, n: np.stack([self.motor(self.r_motor.standard_normal(n)),
                                                           self.grip_noise(self.r_grip.standard_normal(n))]))
         self.pending = np.zeros(block + n_click)   # clicks running past the current block
+        self.clicking = False                       # whether pending holds a click
+        self.moving = (False, False)                # whether the joints' and the fingers' speeds are not all zero
         self.n_joints: Optional[int] = None
 
     def setup(self, n_joints: int) -> None:
@@ -632,14 +634,20 @@ class RobotSound:
                 on = bool(gk > 0.1 * cfg.gripper_ref_speed)
                 if on != self.grip_on:  # the gripper motor starts or stops: a click
                     pending[:len(self.click)] += self.click * (self.grip_amp * 2.0)
-                    self.grip_on = on
-        out = pending[:size].copy()
-        pending[:-size] = pending[size:]
-        pending[-size:] = 0.0
+                    self.grip_on, self.clicking = on, True
+            # which speeds are not zero (they change only here)
+            self.moving = (bool(self.s0[:-1].any() or self.target[:-1].any()), bool(self.s0[-1] or self.target[-1]))
+        if self.clicking:  # a click still running: shift it along
+            out = pending[:size].copy()
+            pending[:-size] = pending[size:]
+            pending[-size:] = 0.0
+            self.clicking = bool(pending.any())
+        else:
+            out = np.zeros(size)
         if self.n_joints is None:
             return out
         s0, d, ps = self.s0, self.target - self.s0, self.phase_sum
-        joints, fingers = bool(s0[:-1].any() or self.target[:-1].any()), bool(s0[-1] or self.target[-1])
+        joints, fingers = self.moving
         if not (joints or fingers):
             return out  # standing still: silent (and the phases stay put)
         # every speed ramps with the same r = min((n - n0) / ramp, 1): s = s0 + (target - s0) * r, and its
@@ -648,7 +656,8 @@ class RobotSound:
             r = np.minimum((self.index + float(a - self.n0)) / self.ramp, 1.0)
             one = np.ones(size)
             rows = np.stack([one, r])
-            self._ramp = (a - self.n0, (rows, rows.astype(np.float32)), np.stack([one, self.count, np.cumsum(r)]))
+            self._ramp = (a - self.n0, (rows, (rows / cfg.whine_ref_speed).astype(np.float32)),
+                          np.stack([one, self.count, np.cumsum(r)]))
         ramp, sums = self._ramp[1:]
         r, rsum = ramp[0][1], sums[2]
         self.phase_sum = ps + size * s0 + d * rsum[-1]
@@ -665,8 +674,8 @@ class RobotSound:
 
     def _whine(self, s0, d, ps, ramp, sums, noise) -> np.ndarray:
         """The joints' gear whine and motor noise over a block: speeds [s0, d] @ ``ramp`` (rows 1, r)
-        (``ramp[1]``: the rows 1 and r in single precision) and running sums [ps, s0, d] @ ``sums``
-        (rows 1, i + 1, cumsum(r)).
+        (``ramp[1]``: the rows 1 and r divided by whine_ref_speed, in single precision) and running
+        sums [ps, s0, d] @ ``sums`` (rows 1, i + 1, cumsum(r)).
 
         The tones are computed in single precision from phases reduced to one cycle in double precision:
         a relative error ~1e-7 on a sound ~40 dB under full scale (~1e-9 of full scale), for a quarter of
@@ -675,14 +684,14 @@ class RobotSound:
         ref, fs = self.cfg.whine_ref_speed, self.fs
         # the speeds are linear over the block: their extremes are at its ends
         lo, hi = min(float(s0.min()), float((s0 + d).min())), max(float(s0.max()), float((s0 + d).max()))
-        x = (np.stack([s0, d], axis=1) / ref).astype(np.float32) @ ramp[1]
+        x = np.array((s0, d), np.float32).T @ ramp[1]
         if hi > 3.0 * ref:
             np.minimum(x, np.float32(3.0), out=x)
         if lo < 1e-30 * ref:  # a joint at rest (x = 0) gets level 1e-24 instead of 0: log stays finite
             np.maximum(x, np.float32(1e-30), out=x)
         level = np.exp(np.log(x) * np.float32(0.8))
         k = self.whine_cycles
-        cycles = np.stack([k * ps + self.phase0_cycles, k * s0, k * d], axis=1) @ sums
+        cycles = np.array((k * ps + self.phase0_cycles, k * s0, k * d)).T @ sums
         cycles -= np.rint(cycles)
         phase = np.multiply(cycles, 2 * np.pi, out=np.empty(cycles.shape, np.float32), casting="same_kind")
         sin1, cos1 = np.sin(phase), np.cos(phase)
