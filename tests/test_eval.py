@@ -1,6 +1,6 @@
 """fino-sim eval without MuJoCo: the observation loader, the protocol, online delay, faults, sections, reports, CLI.
 
-Datasets come from ``fino_sim.data.generate`` with a fake episode producer (below): 2 s episodes at 10 fps,
+Datasets come from ``fino_sim.data.generate`` with a fake episode producer (below): 2 s episodes at 5 fps,
 32x32 frames, room noise at -60 dBFS; an injected drop or collision that fails rings a loud burst at its
 onset, an injected mislocalization fails silently, an injection below severity 0.4 is a near miss.
 """
@@ -88,6 +88,7 @@ def _generate(root: Path, **kw) -> Path:
         workers=1,
         robot="Panda",
         size=32,
+        fps=5,  # 10 frames an episode: every evaluate reads each episode's frames
         twins=True,
         out=str(root),
     )
@@ -138,7 +139,7 @@ def test_observation_is_label_free_and_read_only(fake_data):
     for leak in ("label", "onset", "phases", "injection", "events", "spec", "failure_types"):
         assert not hasattr(obs, leak)
     assert obs.rgb.dtype == np.uint8 and obs.depth.dtype == np.uint16 and obs.audio.dtype == np.float32
-    assert obs.rgb.shape == (20, 32, 32, 3) and obs.sample_rate == SR and len(obs.audio) == 2 * SR
+    assert obs.rgb.shape == (10, 32, 32, 3) and obs.sample_rate == SR and len(obs.audio) == 2 * SR
     with pytest.raises(ValueError):
         obs.rgb[0, 0, 0, 0] = 1
     assert truth.key == "place/1" and truth.generated and truth.phases["approach"] == (0.0, 0.6)
@@ -153,7 +154,7 @@ def test_loader_truth_matches_what_was_generated(fake_data):
         assert truth.label == m["label"] and truth.onset == m["onset"] and truth.near_miss == m["near_miss"]
         assert list(truth.failure_types) == m["failure_types"] and truth.injection == m["injection"]
         assert truth.twin == (None if m["twin_of"] is None else str(m["twin_of"]))
-        np.testing.assert_array_equal(obs.timestamps, np.arange(20) / 10.0)
+        np.testing.assert_array_equal(obs.timestamps, np.arange(10) / 5.0)
     # the WAV holds int16 samples; the observation's waveform is them / 32768, exactly
     import soundfile as sf
 
