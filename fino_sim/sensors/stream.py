@@ -245,6 +245,10 @@ class AudioStream:
         rt, rq, rg = robot_log.since((k0 - B - 1) / self.fs)
         if self.robot.n_joints is None:
             self.robot.setup(robot_log.to_arrays()[1].shape[1])
+        if len(rt) <= 8:  # a control step's entry or two: in Python, the same selection
+            at = [-(-round(t * self.fs) // B) * B for t in rt.tolist()]
+            keep = [i for i, k in enumerate(at) if k0 <= k < k1]
+            return np.array([at[i] for i in keep], np.int64), rq[keep], rg[keep]
         r_at = -(-np.round(rt * self.fs).astype(np.int64) // B) * B
         rsel = np.flatnonzero((r_at >= k0) & (r_at < k1))
         return r_at[rsel], rq[rsel], rg[rsel]
