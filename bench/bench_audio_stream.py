@@ -4,9 +4,10 @@ Run:
     python bench/bench_audio_stream.py [--task push] [--robot Baxter] [--seed 0] [--base COMMIT]
                                        [--repeats 3] [--log FILE] [--env]
 
-The episode (expert, no rendering, audio on) is recorded once: its contact log, robot log and
-duration are kept in ``--log`` (default: a file in the temp folder named after task, robot and seed)
-and reused by later runs. Then, for today's ``fino_sim.sensors`` and for the one at ``--base`` (its
+The episode (expert, no rendering, audio on) is recorded once: its contact log, robot log,
+duration and every state the contact logger was given are kept in ``--log`` (default: a file in the
+temp folder named after task, robot and seed; ~130 MB for a 13 s Baxter push) and reused by later
+runs. Then, for today's ``fino_sim.sensors`` and for the one at ``--base`` (its
 ``fino_sim/sensors/*.py`` read with ``git show`` and imported as a separate package), each timed in
 CPU seconds, best of ``--repeats``, the two taking turns:
 
@@ -17,10 +18,12 @@ CPU seconds, best of ``--repeats``, the two taking turns:
 
 It prints ms per episode second for each and the ratio base / today, and whether today's samples
 equal the base's (bit for bit, or the largest difference of the float32 samples) and the stream
-equals the offline render. ``--env`` also runs the episode in the env twice, with the base's and
-today's ContactLogger / AudioStream / RobotSoundLog, and splits the CPU time into contact logging
-(``record``, ``prime``, ``to_arrays``) and synthesis (``advance``, ``finish``, ``append``), after one
-warm-up episode, best of ``--repeats`` with the implementations taking turns.
+equals the offline render. The contact logger is replayed on the recorded states (``to_arrays``
+after every control step, as the stream asks) and its logs compared. ``--env`` also runs the
+episode in the env, with the base's and today's ContactLogger / AudioStream / RobotSoundLog, and
+splits the CPU time into contact logging (``record``, ``prime``, ``to_arrays``) and synthesis
+(``advance``, ``finish``, ``append``), after one warm-up episode, best of ``--repeats`` with the
+implementations taking turns.
 """
 from __future__ import annotations
 
