@@ -15,10 +15,15 @@ Generated episodes are shared too: :func:`shared_episode_cache` is one cache fol
 (``fino_sim.testing.cached_dataset`` keys datasets by their generation options), and the modules in
 :data:`_READERS` run after the others, so that they read the episodes a module before them generated and
 counted (``tests/test_testing.py`` asserts its own cold generation) instead of making them again.
+
+The small on-disk datasets of :mod:`fino_sim.data.fixtures` are shared the same way: :func:`datasets` makes each
+(kind, options) once a session, on first use, for the tests that only read it (a test that changes one copies it
+first; the session fails at its end if a shared one was changed).
 """
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 # One math thread per process: pytest runs one test at a time, and torch's default of one thread per core
 # lost 30x to thread contention here whenever a MuJoCo or worker process shared the two cores. Set before
@@ -72,6 +77,63 @@ _READERS = ("test_eval_sim.py",)
 def shared_episode_cache(tmp_path_factory):
     """One episode cache folder for the whole session (empty at its start)."""
     return tmp_path_factory.mktemp("fino-episode-cache")
+
+
+class SharedDatasets:
+    """``make_real_fixture`` / ``make_generated_like_fixture`` datasets, each made once (per its options) on first use.
+
+    They are read by the tests, never changed: a test that changes one copies its folder first.
+    """
+
+    def __init__(self, base: Path):
+        self._base = base
+        self._made: dict[tuple, object] = {}
+        self._listings: dict[Path, dict] = {}
+
+    def real(self, n_frames: int = 18):
+        """make_real_fixture(n_frames=...): push 3 bags, pour 3 (pour/12 without WAV), 640x480 frames."""
+        from fino_sim.data.fixtures import make_real_fixture
+
+        return self._get(("real", n_frames), lambda root: make_real_fixture(root, n_frames=n_frames))
+
+    def generated(self, names: str = "suffixed", size: int = 224, n_frames: int = 16):
+        """make_generated_like_fixture(names=..., size=..., n_frames=...): place and put_on, 4 bags each."""
+        from fino_sim.data.fixtures import make_generated_like_fixture
+
+        return self._get(("generated", names, size, n_frames),
+                         lambda root: make_generated_like_fixture(root, names=names, size=size, n_frames=n_frames))
+
+    def _get(self, key: tuple, make):
+        if key not in self._made:
+            root = self._base / "-".join(map(str, key))
+            self._made[key] = make(root)
+            self._listings[root] = _listing(root)
+        return self._made[key]
+
+    def changed(self) -> list[str]:
+        """The shared datasets whose files differ from when they were made (paths, sizes or mtimes)."""
+        return [str(root) for root, before in self._listings.items() if _listing(root) != before]
+
+
+def _listing(root: Path) -> dict[str, tuple]:
+    """Every path under ``root``, relative -> (size, mtime in ns) of a file, () for a folder."""
+    out = {}
+    for folder, dirs, files in os.walk(root):
+        rel = os.path.relpath(folder, root)
+        out.update({os.path.join(rel, d): () for d in dirs})
+        for f in files:
+            st = os.stat(os.path.join(folder, f))
+            out[os.path.join(rel, f)] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+@pytest.fixture(scope="session")
+def datasets(tmp_path_factory):
+    """The session's :class:`SharedDatasets`; at the end of the session, an error if a test changed one of them."""
+    shared = SharedDatasets(tmp_path_factory.mktemp("shared-datasets"))
+    yield shared
+    changed = shared.changed()
+    assert not changed, f"a test changed the shared datasets {changed}; copy one before changing it"
 
 
 def pytest_collection_modifyitems(session, config, items):

@@ -19,7 +19,6 @@ import pytest
 from fino_sim.config import MODES
 from fino_sim.data import layout as L
 from fino_sim.data.episodes import OBSERVATION_FIELDS, Observation, load_episode
-from fino_sim.data.fixtures import make_generated_like_fixture, make_real_fixture
 from fino_sim.episode import Episode
 from fino_sim.eval import faults as F
 from fino_sim.eval.bench import TIMING_KEYS, EvalConfig, evaluate
@@ -103,9 +102,10 @@ def fake_data(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def real_data(tmp_path_factory) -> Path:
-    """make_real_fixture's FAILURE-like dataset (pour/12 has no WAV), 9 frames a bag; read, never changed."""
-    return make_real_fixture(tmp_path_factory.mktemp("evalreal") / "real", n_frames=9).root
+def real_data(datasets) -> Path:
+    """make_real_fixture's FAILURE-like dataset (pour/12 has no WAV), 9 frames a bag, shared by the session
+    (conftest.py): read, never changed."""
+    return datasets.real(9).root
 
 
 FAST = EvalConfig(online_steps=5, samplings=3, faults="all")
@@ -470,9 +470,8 @@ def test_real_data_skips_delay_with_the_reason(real_data, tmp_path):
     assert "## Detection delay\n\nNot available: none of the" in md
 
 
-def test_generated_like_fixture_without_injections(tmp_path):
-    make_generated_like_fixture(tmp_path / "g")
-    report = evaluate("audio-energy", tmp_path / "g", EvalConfig(online_steps=2, samplings=1, faults="none"))
+def test_generated_like_fixture_without_injections(datasets):
+    report = evaluate("audio-energy", datasets.generated().root, EvalConfig(online_steps=2, samplings=1, faults="none"))
     assert report["delay"]["available"] and not report["stress"]["available"]
     assert "no episode records an injected failure" in report["stress"]["reason"]
     assert "--faults none" in report["faults"]["reason"]

@@ -15,7 +15,7 @@ import tifffile
 from PIL import Image
 
 from fino_sim.data import layout as L
-from fino_sim.data.fixtures import OCCLUDED_MM, make_generated_like_fixture, make_real_fixture
+from fino_sim.data.fixtures import OCCLUDED_MM, make_generated_like_fixture
 from fino_sim.data.reader import DatasetError, FailureDataset, SkippedBagsWarning
 
 TASK, BAG, FRAME = "place", "1", L.frame_name(3)      # the generated-like bag most cases corrupt
@@ -187,10 +187,10 @@ CASES = {
 
 
 @pytest.fixture(scope="module")
-def templates(tmp_path_factory):
-    base = tmp_path_factory.mktemp("fuzz")
-    return {"gen": make_generated_like_fixture(base / "gen", n_frames=GEN_FRAMES),
-            "real": make_real_fixture(base / "real", n_frames=9)}
+def templates(tmp_path_factory, datasets):
+    """The datasets the cases corrupt copies of: a generate-like one, and the session's 9-frame real-layout one."""
+    return {"gen": make_generated_like_fixture(tmp_path_factory.mktemp("fuzz") / "gen", n_frames=GEN_FRAMES),
+            "real": datasets.real(9)}
 
 
 def _listing(root: Path) -> dict[str, Optional[tuple[int, int]]]:

@@ -15,7 +15,7 @@ import fino_sim.data
 from fino_sim.config import CROP_BOX
 from fino_sim.data import layout as L
 from fino_sim.data import preprocess as P
-from fino_sim.data.fixtures import OUTSIDE_CROP, make_generated_like_fixture, make_real_fixture
+from fino_sim.data.fixtures import OUTSIDE_CROP
 from fino_sim.data.preprocess import AugmentConfig, PreprocessConfig
 from fino_sim.data.reader import (
     AnnotationRow,
@@ -36,13 +36,15 @@ REAL_COUNTS = {"place": (14, 33), "pour": (25, 42), "push": (12, 20), "put_in": 
 
 
 @pytest.fixture(scope="module")
-def real_fx(tmp_path_factory):
-    return make_real_fixture(tmp_path_factory.mktemp("real") / "FAILURE")
+def real_fx(datasets):
+    """make_real_fixture's defaults (18 frames a bag), shared by the session (conftest.py): read, never changed."""
+    return datasets.real(18)
 
 
 @pytest.fixture(scope="module")
-def gen_fx(tmp_path_factory):
-    return make_generated_like_fixture(tmp_path_factory.mktemp("gen") / "sim")
+def gen_fx(datasets):
+    """make_generated_like_fixture's defaults, shared by the session: read, never changed."""
+    return datasets.generated()
 
 
 def quiet(*args, **kwargs):
@@ -479,9 +481,9 @@ def test_reference_config_differs_from_the_default_only_where_documented():
 
 # ---- annotation names: <bag> and <bag>_<suffix> --------------------------------------------------
 
-def test_suffixed_names_read_like_plain_ones(gen_fx, tmp_path):
+def test_suffixed_names_read_like_plain_ones(gen_fx, datasets):
     suffixed = gen_fx                                   # the fixture's default names: <bag>_<seed>
-    plain = make_generated_like_fixture(tmp_path / "plain", names="plain")
+    plain = datasets.generated(names="plain")
     assert L.annotation_path(suffixed.root, "place").read_text().splitlines()[1] == "1_0,1,1.2"
     assert L.annotation_path(plain.root, "place").read_text().splitlines()[1] == "1,1,1.2"
     a, b = FailureDataset(suffixed.root, split="all"), FailureDataset(plain.root, split="all")

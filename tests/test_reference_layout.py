@@ -13,7 +13,6 @@ from fino_sim.data import layout as L
 from fino_sim.data.fixtures import (
     check_reference_walk,
     make_generated_like_fixture,
-    make_real_fixture,
     reference_inputs,
     reference_walk,
 )
@@ -22,8 +21,9 @@ from fino_sim.data.reader import FailureDataset
 
 
 @pytest.fixture(scope="module")
-def gen_fx(tmp_path_factory):
-    return make_generated_like_fixture(tmp_path_factory.mktemp("gen") / "sim")
+def gen_fx(datasets):
+    """make_generated_like_fixture's defaults, shared by the session (conftest.py): read, never changed."""
+    return datasets.generated()
 
 
 @pytest.fixture(scope="module")
@@ -99,15 +99,16 @@ def test_the_default_preprocessing_is_the_references_scale(gen640):
         assert audio_gap.max() < 1 and audio_gap.max() > 0
 
 
-def test_reference_tensors_on_the_real_layout_with_suffixed_names(tmp_path):
-    fx = make_real_fixture(tmp_path / "real", n_frames=9)
+def test_reference_tensors_on_the_real_layout_with_suffixed_names(datasets, tmp_path):
+    root = tmp_path / "real"
+    shutil.copytree(datasets.real(9).root, root)
     for task in ("push", "pour"):                       # names and start as the reference code expects them
-        ann = L.annotation_path(fx.root, task)
+        ann = L.annotation_path(root, task)
         rows = [r for r in ann.read_text().splitlines()[1:] if r.strip()]
         ann.write_text("name,label,start\n" + "".join(f"{r.split(',')[0]}_a,{r.split(',')[1]},-1\n" for r in rows))
-    shutil.copy(L.audio_path(fx.root, "push", "3"), L.audio_path(fx.root, "pour", "12"))    # every bag has audio
-    walk = check_reference_walk(fx.root)
-    assert assert_reference_tensors_match(fx.root, walk) == 6
+    shutil.copy(L.audio_path(root, "push", "3"), L.audio_path(root, "pour", "12"))    # every bag has audio
+    walk = check_reference_walk(root)
+    assert assert_reference_tensors_match(root, walk) == 6
 
 
 def test_the_check_fails_on_a_broken_dataset(gen_fx, tmp_path):
@@ -126,16 +127,16 @@ def test_the_check_fails_on_a_broken_dataset(gen_fx, tmp_path):
     assert "place/3: bag folder without an annotation row" in msg
 
 
-def test_the_reference_logic_fails_on_plain_names_and_needs_start(tmp_path):
-    plain = make_generated_like_fixture(tmp_path / "plain", names="plain")
+def test_the_reference_logic_fails_on_plain_names_and_needs_start(datasets, tmp_path):
     with pytest.raises(AttributeError, match="Can only use .str accessor with string values"):
-        reference_walk(plain.root)
-    fx = make_real_fixture(tmp_path / "real", n_frames=3)            # the released form: plain names, no start
+        reference_walk(datasets.generated(names="plain").root)
+    root = tmp_path / "real"
+    shutil.copytree(datasets.real(9).root, root)                     # the released form: plain names, no start
     with pytest.raises(AttributeError, match=".str accessor"):
-        reference_walk(fx.root)
+        reference_walk(root)
     for task in ("push", "pour"):
-        ann = L.annotation_path(fx.root, task)
+        ann = L.annotation_path(root, task)
         ann.write_text("name,label\n" + "".join(f"{r.split(',')[0]}_x,{r.split(',')[1]}\n"
                                                for r in ann.read_text().splitlines()[1:] if r.strip()))
     with pytest.raises(KeyError, match="start"):
-        reference_walk(fx.root)
+        reference_walk(root)

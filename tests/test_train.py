@@ -13,7 +13,6 @@ import torch
 from fino_sim.data import FailureDataset
 from fino_sim.data import layout as L
 from fino_sim.data.cache import CachedFailureDataset
-from fino_sim.data.fixtures import make_real_fixture
 from fino_sim.detector import FinoNetConfig
 from fino_sim.detector.checkpoint import CheckpointError, load_checkpoint, preprocess_for
 from fino_sim.detector.train import TrainOptions, make_loader, run
@@ -238,10 +237,11 @@ def test_mfcc_cache_gives_the_reader_s_items_and_is_never_stale(data, tmp_path, 
 
 # ---- fine-tuning on the real layout ----------------------------------------------------------------
 
-def make_real_layout(root):
-    """make_real_fixture's FAILURE layout (640x480, name,label files, occluded frames, pour/12 without WAV), with
-    push enlarged to 6 bags per label by copies of its bags, so every split holds episodes."""
-    fx = make_real_fixture(root, n_frames=12, audio_s=0.5)
+def make_real_layout(root, fx):
+    """A copy of ``fx``, a make_real_fixture FAILURE layout (640x480, name,label files, occluded frames, pour/12
+    without WAV), in ``root``, with push enlarged to 6 bags per label by copies of its bags, so every split holds
+    episodes."""
+    shutil.copytree(fx.root, root)
     rows = [(e.bag, e.label) for e in fx.episodes if e.task == "push"]
     src = {label: bag for bag, label in rows}
     n_label = {0: sum(1 for _, lab in rows if lab == 0), 1: sum(1 for _, lab in rows if lab == 1)}
@@ -263,8 +263,8 @@ def make_real_layout(root):
 
 
 @pytest.fixture(scope="module")
-def real(tmp_path_factory):
-    return make_real_layout(tmp_path_factory.mktemp("real") / "failure")
+def real(tmp_path_factory, datasets):
+    return make_real_layout(tmp_path_factory.mktemp("real") / "failure", datasets.real(9))
 
 
 @pytest.fixture(scope="module")

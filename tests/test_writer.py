@@ -17,7 +17,6 @@ from fake_producer import dataset_snapshot, fake_episode
 from PIL import Image
 
 from fino_sim.data import layout, writer
-from fino_sim.data.fixtures import make_generated_like_fixture, make_real_fixture
 from fino_sim.data.generate import (
     LOCK_FILE,
     GenerateConfig,
@@ -40,10 +39,10 @@ def _valid_episode(task="pour", seed=1, failure=None, **kw):
 
 
 @pytest.fixture(scope="module")
-def named(tmp_path_factory) -> dict:
-    """make_generated_like_fixture with plain and with suffixed annotation names, by name form; read, never changed."""
-    base = tmp_path_factory.mktemp("named")
-    return {names: make_generated_like_fixture(base / names, names=names) for names in ("plain", "suffixed")}
+def named(datasets) -> dict:
+    """make_generated_like_fixture with plain and with suffixed annotation names, by name form, shared by the session
+    (conftest.py): read, never changed."""
+    return {names: datasets.generated(names=names) for names in ("plain", "suffixed")}
 
 
 def _cfg(tmp_path, **kw):
@@ -438,14 +437,14 @@ def test_dataset_json_records_whether_the_reference_crop_applies(tmp_path):
     assert writer.reference_crop(224)["padding"] == round(1 - 4 * 64 / 224 ** 2, 4) == 0.9949
 
 
-def test_stats_on_the_released_label_files_the_real_layout_and_plain_names(tmp_path, named):
+def test_stats_on_the_released_label_files_the_real_layout_and_plain_names(datasets, named):
     released = dataset_stats(LABELS)
     assert released["source"] == "annotation" and released["total"]["n"] == 252
     assert {t: (r["success"], r["failure"]) for t, r in released["tasks"].items()} == {
         "push": (12, 20), "place": (14, 33), "pour": (25, 42), "put_in": (23, 33), "put_on": (15, 35)}
     assert released["tasks"]["pour"]["by_label_type"]["failure"] == {"unknown": 42}
     assert "252 episodes, 89 success / 163 failure" in format_stats(released)
-    real = make_real_fixture(tmp_path / "real", n_frames=3)
+    real = datasets.real(9)
     assert {t: r["n"] for t, r in dataset_stats(real.root)["tasks"].items()} == {"push": 3, "pour": 3}
     for names in ("plain", "suffixed"):
         stats = dataset_stats(named[names].root)                                  # labels from annotation.txt alone
@@ -453,7 +452,7 @@ def test_stats_on_the_released_label_files_the_real_layout_and_plain_names(tmp_p
         assert stats["tasks"]["place"]["onset"]["median"] == pytest.approx(1.2)
 
 
-def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, monkeypatch, named):
+def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, monkeypatch, datasets, named):
     calls = []
     fake_plot = types.ModuleType("fino_sim.sensors.audio_plot")
     def plot_audio(audio, sr, events, path, title=None, onset=None):
@@ -462,9 +461,9 @@ def test_show_and_the_contact_sheet_on_real_and_annotation_only_data(tmp_path, m
 
     fake_plot.plot_audio = plot_audio
     monkeypatch.setitem(sys.modules, "fino_sim.sensors.audio_plot", fake_plot)
-    real = make_real_fixture(tmp_path / "real", n_frames=4)
+    real = datasets.real(9)
     paths = show_episode(real.root, "push/4", tmp_path / "show")
-    assert Image.open(paths["gif"]).n_frames == 4 and calls[-1] == ("push/4: success", None)
+    assert Image.open(paths["gif"]).n_frames == 9 and calls[-1] == ("push/4: success", None)
     sheet = contact_sheet(real.root, n=6, out_path=tmp_path / "real_sheet.png")
     assert Image.open(sheet).size[0] > 96 * 3
     released = tmp_path / "released"                    # the released label files beside the frames, no annotation.txt
