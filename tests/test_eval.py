@@ -449,9 +449,10 @@ def test_bad_detector_output_names_the_episode_and_the_report_is_still_written(f
     assert message in report["failed"][0]["error"] and errors == [report["failed"][0]["error"]]
     assert "place/3" not in {e["episode"] for e in report["episodes"]}
     assert report["counts"]["scored"] == report["data"]["episodes_indexed"] - 1
-    # the plots of a report with a failed episode are drawn once; the three ways of failing give the same report
-    written = write_report(report, tmp_path / "out", plots=how == "raise")
-    assert ("confusion" in written) == (how == "raise")
+    # the report without its plots (the plots leave the failed episode out, as the sections do; they are drawn by
+    # test_report_has_every_section_and_plot and test_real_data_skips_delay_with_the_reason)
+    written = write_report(report, tmp_path / "out", plots=False)
+    assert set(written) == {"json", "md"}
     md = written["md"].read_text()
     assert "## Failed episodes" in md and "| place/3 | detector |" in md and report["metrics"] is not None
 
@@ -509,8 +510,12 @@ def test_generate_cache_reuses_the_data_and_gives_the_same_report(tmp_path):
 
 
 def test_cli_eval_writes_the_report_and_exits_1_on_a_failed_episode(fake_data, tmp_path, capsys, monkeypatch):
+    """The command's report and exit status; its plots are asked for, not drawn (the report tests draw them)."""
+    import fino_sim.eval.report as report_module
     from fino_sim.cli import main
 
+    drawn = []
+    monkeypatch.setattr(report_module, "write_plots", lambda report, out: drawn.append(out) or {})
     rc = main(
         [
             "eval",
@@ -529,12 +534,8 @@ def test_cli_eval_writes_the_report_and_exits_1_on_a_failed_episode(fake_data, t
     )
     out = capsys.readouterr()
     assert rc == 0 and "always-failure: weighted F1" in out.out
-    assert (tmp_path / "a" / "report.md").exists() and (tmp_path / "a" / "faults.png").exists()
+    assert (tmp_path / "a" / "report.md").exists() and drawn == [tmp_path / "a"]
     monkeypatch.syspath_prepend(str(Path(__file__).parent))
-    import fino_sim.eval.report as report_module
-
-    drawn = []      # the plots were drawn above; this run is about the failed episode and the exit status
-    monkeypatch.setattr(report_module, "write_plots", lambda report, out: drawn.append(out) or {})
     rc = main(
         [
             "eval",
@@ -553,7 +554,7 @@ def test_cli_eval_writes_the_report_and_exits_1_on_a_failed_episode(fake_data, t
     )
     out = capsys.readouterr()
     assert rc == 1 and "episode failed: episode place/" in out.err and "raised ZeroDivisionError" in out.err
-    assert json.loads((tmp_path / "b" / "report.json").read_text())["failed"] and drawn == [tmp_path / "b"]
+    assert json.loads((tmp_path / "b" / "report.json").read_text())["failed"] and drawn[1:] == [tmp_path / "b"]
     rc = main(["eval", "--detector", "always-failure", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "c")])
     assert rc == 2 and "no such dataset folder" in capsys.readouterr().err
 
