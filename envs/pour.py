@@ -1,6 +1,9 @@
 """Pour (FAILURE action folder ``pour``)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -25,6 +28,64 @@ GRIP_SIDE = np.array([-(SRC_R + 0.025), 0.0, LUG_Z])
 #: Side grip: gripper level, pointing +x (away from the robot), fingers closing along y.
 R_SIDE = Rotation.from_matrix(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
 PARK = np.array([1.5, 1.5, 0.0])                            # unused beads float here, without contacts
+#: Collision bit of the cup wall segments that skip the table (bits 1, 2 and 4 are robosuite's and the scene's).
+WALL_BIT = 8
+
+
+@dataclass(frozen=True)
+class PourPhysics:
+    """Contact filtering and constraint-solver settings of the pour scene, applied to the compiled model.
+
+    ``wall_table_every``: while a cup stands, every k-th of its wall segments collides with the table
+    (1: all of them, as compiled; 0: none, the bottom disc carries the cup). The others still collide
+    with everything else (beads, the other cup, the robot). ``tip_deg``: a cup tilted further than
+    this has all its walls on the table again, so that a cup knocked over lies on its side instead
+    of sinking through (checked every control step; None: never). ``solver``, ``iterations``,
+    ``tolerance``, ``ls_iterations``, ``ls_tolerance``, ``noslip_iterations``, ``cone``, ``impratio``
+    and ``multiccd`` are MuJoCo's ``<option>`` fields of the same names.
+    """
+
+    solver: str = "CG"
+    iterations: int = 100
+    tolerance: float = 1e-8
+    ls_iterations: int = 50
+    ls_tolerance: float = 0.01
+    noslip_iterations: int = 0
+    cone: str = "elliptic"
+    impratio: float = 20.0
+    multiccd: bool = False
+    wall_table_every: int = 1
+    tip_deg: float | None = None
+
+    def __post_init__(self):
+        if self.solver not in ("PGS", "CG", "Newton"):
+            raise ValueError(f"PourPhysics.solver must be 'PGS', 'CG' or 'Newton', got {self.solver!r}")
+        if self.cone not in ("pyramidal", "elliptic"):
+            raise ValueError(f"PourPhysics.cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
+        for name in ("iterations", "ls_iterations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PourPhysics.{name} must be >= 1, got {getattr(self, name)}")
+        if self.noslip_iterations < 0 or self.wall_table_every < 0:
+            raise ValueError("PourPhysics.noslip_iterations and wall_table_every must be >= 0, got "
+                             f"{self.noslip_iterations} and {self.wall_table_every}")
+        if self.tip_deg is not None and not 0 < self.tip_deg < 90:
+            raise ValueError(f"PourPhysics.tip_deg must be None or in (0, 90) degrees, got {self.tip_deg}")
+        if not 0 < self.ls_tolerance < 1:
+            raise ValueError(f"PourPhysics.ls_tolerance must be in (0, 1), got {self.ls_tolerance}")
+        if not (self.tolerance >= 0 and self.impratio >= 1):
+            raise ValueError(f"PourPhysics: tolerance must be >= 0 and impratio >= 1, got {self.tolerance}, "
+                             f"{self.impratio}")
+
+
+#: The settings the pour scene compiled with before they were tuned (robosuite's options, every
+#: wall segment on the table): the reference for ``bench/pour_physics.py``.
+COMPILED_PHYSICS = PourPhysics()
+#: The pour's settings (``python bench/pour_physics.py`` measures them against the compiled ones).
+#: A standing cup rests on its bottom disc alone: its 16-20 walls gave 60-80 redundant contacts
+#: on the table, and with them the bead-pile island (beads, their cup, the gripper) ran CG to its
+#: 100-iteration cap at every step without converging. Without them it converges, and a tolerance
+#: of 1e-4 stops it where 1e-8 iterated on (1e-3 lets Baxter's grip on the lug slip).
+TUNED_PHYSICS = PourPhysics(wall_table_every=0, tip_deg=30.0, tolerance=1e-4)
 
 
 class PourEnv(FinoTaskEnv):
@@ -56,6 +117,86 @@ class PourEnv(FinoTaskEnv):
     solver = "CG"
     table_rgba = (0.1, 0.47, 0.47, 1.0)
     horizon_s = 30.0
+    #: contact filtering and solver settings (see :class:`PourPhysics`); the compiled ones until
+    #: TUNED_PHYSICS has passed the 50-seed validation (pass ``physics=TUNED_PHYSICS`` to try it)
+    physics: PourPhysics = COMPILED_PHYSICS
+
+    def __init__(self, *args, physics: PourPhysics | None = None, **kwargs):
+        if physics is not None:
+            if not isinstance(physics, PourPhysics):
+                raise TypeError(f"physics must be a PourPhysics, got {type(physics).__name__}")
+            self.physics = physics
+        super().__init__(*args, **kwargs)
+
+    def _setup_robot(self):
+        # the first hook after the scene is compiled: the settings hold from the arm's homing on
+        super()._setup_robot()
+        self._apply_physics()
+
+    def _cup_walls(self, name: str) -> np.ndarray:
+        """Geom ids of a cup's wall segments (its parts other than the bottom and the tab)."""
+        m = self.scene.sim.model._model
+        b = self.scene.body_ids[name]
+        g0, ng = int(m.body_geomadr[b]), int(m.body_geomnum[b])
+        return np.array([g for g in range(g0, g0 + ng) if not m.geom(g).name.endswith(("bottom", "tab"))])
+
+    def _apply_physics(self) -> None:
+        """Write :attr:`physics` into the compiled model (solver options and collision bits).
+
+        Walls that skip the table get only ``WALL_BIT``; every geom that could touch a wall before
+        (any geom with bit 1 that is not part of the static world) gets ``WALL_BIT`` added to its
+        conaffinity, so a wall still meets exactly what it met before except the static world.
+        """
+        m = self.scene.sim.model._model
+        p = self.physics
+        if not hasattr(self, "_bits0"):
+            self._bits0 = (m.geom_contype.copy(), m.geom_conaffinity.copy())
+        contype, conaff = self._bits0[0].copy(), self._bits0[1].copy()
+        #: per cup: wall geom ids and their (contype, conaffinity) standing and tipped over
+        self._wall_bits = {}
+        if p.wall_table_every != 1:
+            static = m.body_weldid[m.geom_bodyid] == 0
+            meets_walls = ((contype | conaff) & 1).astype(bool) & ~static
+            for name in ("src", "dst"):
+                meets_walls[self._cup_walls(name)] = False
+            conaff[meets_walls] |= WALL_BIT
+            for name in ("src", "dst"):
+                walls = self._cup_walls(name)
+                tipped = (contype[walls] | WALL_BIT, conaff[walls] | WALL_BIT)
+                on_table = (np.arange(len(walls)) % p.wall_table_every == 0) if p.wall_table_every else False
+                standing = (np.where(on_table, tipped[0], WALL_BIT), np.where(on_table, tipped[1], WALL_BIT))
+                self._wall_bits[name] = (walls, standing, tipped)
+                contype[walls], conaff[walls] = standing
+        m.geom_contype[:] = contype
+        m.geom_conaffinity[:] = conaff
+        self._walls_tipped = dict.fromkeys(self._wall_bits, False)
+        g = m.body_geomadr[self.scene.body_ids["bead0"]]
+        self._bead_bits = (int(contype[g]), int(conaff[g]))  # an active bead's bits (parked ones get none)
+        o = m.opt
+        o.solver = {"PGS": mujoco.mjtSolver.mjSOL_PGS, "CG": mujoco.mjtSolver.mjSOL_CG,
+                    "Newton": mujoco.mjtSolver.mjSOL_NEWTON}[p.solver]
+        o.iterations, o.tolerance, o.ls_iterations = p.iterations, p.tolerance, p.ls_iterations
+        o.ls_tolerance, o.noslip_iterations = p.ls_tolerance, p.noslip_iterations
+        o.cone = mujoco.mjtCone.mjCONE_ELLIPTIC if p.cone == "elliptic" else mujoco.mjtCone.mjCONE_PYRAMIDAL
+        o.impratio = p.impratio
+        multiccd = int(mujoco.mjtEnableBit.mjENBL_MULTICCD)
+        o.enableflags = (o.enableflags | multiccd) if p.multiccd else (o.enableflags & ~multiccd)
+
+    def _set_walls(self, name: str, tipped: bool) -> None:
+        walls, standing, tipped_bits = self._wall_bits[name]
+        m = self.scene.sim.model._model
+        m.geom_contype[walls], m.geom_conaffinity[walls] = tipped_bits if tipped else standing
+        self._walls_tipped[name] = tipped
+
+    def _update_walls(self) -> None:
+        """All walls of a cup tilted past ``physics.tip_deg`` on the table; the standing bits otherwise."""
+        if self.physics.tip_deg is None:
+            return
+        cos_tip = np.cos(np.deg2rad(self.physics.tip_deg))
+        for name in self._wall_bits:
+            tipped = bool(self.scene.body_xmat(name)[2, 2] < cos_tip)  # [2, 2]: cosine of the cup axis' tilt
+            if tipped != self._walls_tipped[name]:
+                self._set_walls(name, tipped)
 
     def _bodies(self):
         bodies = [
@@ -91,6 +232,8 @@ class PourEnv(FinoTaskEnv):
             dst_xy = c + [0.0, -0.07] + rng.uniform(-0.01, 0.01, 2)
         self.scene.set_pose("src", np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2 + 0.0005])
         self.scene.set_pose("dst", np.r_[dst_xy, TABLE_TOP_Z + DST_H / 2 + 0.0005])
+        for name in self._wall_bits:
+            self._set_walls(name, False)  # both cups stand again
         for name, base in (("src", (0.8, 0.1, 0.1)), ("dst", (0.75, 0.08, 0.1))):
             b = self.scene.body_ids[name]
             g0, ng = m.body_geomadr[b], m.body_geomnum[b]
@@ -111,7 +254,7 @@ class PourEnv(FinoTaskEnv):
             m.body_inertia[b] = 0.4 * bead_mass * radius ** 2 * 3  # x3: keeps the tiny spheres' spin stable
             m.geom_rgba[g, 3] = 1.0 if active else 0.0
             # unused beads float without contacts (resting on the floor they cost solver time)
-            m.geom_contype[g] = m.geom_conaffinity[g] = 1 if active else 0
+            m.geom_contype[g], m.geom_conaffinity[g] = self._bead_bits if active else (0, 0)
             m.body_gravcomp[b] = 0.0 if active else 1.0
             pos = np.r_[src_xy, TABLE_TOP_Z + 0.007] + pts[i] if active else PARK + [0.012 * i, 0, radius]
             self.scene.set_pose(name, pos)
@@ -156,6 +299,7 @@ class PourEnv(FinoTaskEnv):
         return low & (d_src > SRC_R) & (d_dst > DST_R)
 
     def _monitor(self, t):
+        self._update_walls()
         self._drop_update(self._drop, "src", t, carried=self.bead_ids)  # its own beads don't stop a fall
         moved_before = self._dst.first_move is not None
         self._dst.update(t, self.scene.body_pos("dst"), self.scene.body_xmat("dst"))
