@@ -136,6 +136,17 @@ def datasets(tmp_path_factory):
     assert not changed, f"a test changed the shared datasets {changed}; copy one before changing it"
 
 
+def pytest_collection_finish(session):
+    """Freeze the objects that exist once every test module is imported (torch, scipy, MuJoCo, ... : about 300 k):
+    the cyclic garbage collector no longer walks them, so each full collection (the automatic ones, those of
+    ``rollout.release_memory``, pytest's at the end of the session) takes microseconds instead of ~0.3 s.
+    What the tests make afterwards is collected as usual."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def pytest_collection_modifyitems(session, config, items):
     readers = [item for item in items if item.path.name in _READERS]
     if readers:
