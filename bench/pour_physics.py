@@ -6,7 +6,7 @@
 
 Each variant is a :class:`fino_sim.envs.pour.PourPhysics`: ``compiled`` (the settings the scene
 compiles with: robosuite's options, every cup wall segment on the table), ``tuned`` (the
-``PourEnv.physics`` default) and any ``--candidate`` (``field=value`` pairs over the tuned
+``TUNED_PHYSICS``) and any ``--candidate`` (``field=value`` pairs over the tuned
 settings). For each variant the script runs one episode (``render=False, audio=False``,
 ``env.step(env.expert_action())``), saving the integration state just before every physics
 substep's ``mj_step2`` (the controller has set ``ctrl`` by then). Then it times raw ``mujoco.mj_step``
@@ -28,7 +28,7 @@ import numpy as np
 import fino_sim  # noqa: F401  (EGL before MuJoCo)
 from fino_sim import FailureSpec
 from fino_sim.config import ROBOTS
-from fino_sim.envs.pour import COMPILED_PHYSICS, PourEnv, PourPhysics
+from fino_sim.envs.pour import COMPILED_PHYSICS, TUNED_PHYSICS, PourEnv, PourPhysics
 
 STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
@@ -42,7 +42,7 @@ def parse_candidate(text: str) -> PourPhysics:
         if not sep or key not in fields:
             raise argparse.ArgumentTypeError(f"--candidate: expected field=value with field one of {sorted(fields)}, "
                                              f"got {item!r}")
-        default = getattr(PourEnv.physics, key)
+        default = getattr(TUNED_PHYSICS, key)
         if value.lower() == "none":
             changes[key] = None
         elif isinstance(default, bool):
@@ -51,7 +51,7 @@ def parse_candidate(text: str) -> PourPhysics:
             changes[key] = value
         else:
             changes[key] = float(value) if isinstance(default, float) or "." in value or "e" in value else int(value)
-    return dataclasses.replace(PourEnv.physics, **changes)
+    return dataclasses.replace(TUNED_PHYSICS, **changes)
 
 
 def geom_classes(env: PourEnv) -> np.ndarray:
@@ -202,7 +202,7 @@ def main(argv=None) -> None:
 
     variants = [("compiled", COMPILED_PHYSICS)]
     if not args.no_tuned:
-        variants.append(("tuned", PourEnv.physics))
+        variants.append(("tuned", TUNED_PHYSICS))
     variants += [(f"cand{i}", c) for i, c in enumerate(args.candidate, 1)]
     runs = []
     for name, phys in variants:
