@@ -302,7 +302,7 @@ def test_corruption_gives_a_clear_error_or_a_reported_skip(case, templates, work
             FailureDataset(root, on_error="skip", **kw)
         return
     # skipping, read over the corrupted bag's task (every case corrupts one task; the other task's bags are the
-    # template's in every case, and reading them each time doubled the cost)
+    # template's in every case, and reading them in every case would double its cost)
     task = key.split("/")[0]
     with pytest.warns(SkippedBagsWarning) as caught:
         ds = FailureDataset(root, tasks=task, on_error="skip", **kw)

@@ -28,7 +28,7 @@ def gen_fx(datasets):
 
 @pytest.fixture(scope="module")
 def gen640(tmp_path_factory):
-    """640x480 frames, 11 a bag (the fixture's phases need at least 9; its default 16 cost a second more to write)."""
+    """640x480 frames, 11 a bag (the fixture's phases need at least 9; its default 16 take a second longer to write)."""
     return make_generated_like_fixture(tmp_path_factory.mktemp("gen640") / "sim", size=640, n_frames=11)
 
 
