@@ -21,6 +21,7 @@ from gymnasium import spaces
 from fino_sim.config import CROP_BOX, DEFAULT_ROBOT, ROBOTS, SensorConfig, check_choice, check_mode, check_task
 from fino_sim.failures import FailureSpec, Injection
 from fino_sim.policies.base import Expert, down
+from fino_sim.seeds import RNG_STAGES, stage_rngs  # noqa: F401  (RNG_STAGES re-exported)
 from fino_sim.sensors import SAMPLE_RATE
 from fino_sim.tasks import REGISTRY
 
@@ -40,17 +41,6 @@ HOME = np.array([WORKSPACE[0] - 0.12, WORKSPACE[1] - 0.27, TABLE_TOP_Z + 0.2])
 #: Head camera: above and behind the table on the robot side, looking down at the workspace.
 HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
-#: Randomness stages of an episode, in ``SeedSequence.spawn`` order (append new stages at the end:
-#: inserting one renumbers the children after it): robosuite's samplers, the scene (table, lights,
-#: objects, injected magnitudes drawn by the task), the scripted expert, the head camera's pose jitter,
-#: the depth noise, the audio (contact sounds, robot noise, room).
-RNG_STAGES = ("scene", "layout", "expert", "camera", "depth_noise", "audio")
-
-
-def stage_rngs(seed: int) -> dict[str, np.random.Generator]:
-    """Stage name (``RNG_STAGES``) -> a generator on that stage's child of ``SeedSequence(seed)``."""
-    children = np.random.SeedSequence(seed).spawn(len(RNG_STAGES))
-    return {name: np.random.default_rng(c) for name, c in zip(RNG_STAGES, children, strict=True)}
 
 
 def look_at(pos, target) -> np.ndarray:

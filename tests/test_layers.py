@@ -41,7 +41,8 @@ def package_dirs() -> dict[str, str]:
     raise AssertionError("setup.py has no PACKAGE_DIR = {...}")
 
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("base", ("fino_sim.tasks", "fino_sim.config", "fino_sim._logging", "fino_sim.metrics", "fino_sim.assets")),
+    ("base", ("fino_sim.tasks", "fino_sim.config", "fino_sim._logging", "fino_sim.metrics", "fino_sim.seeds",
+              "fino_sim.assets")),
     ("sensors", ("fino_sim.sensors",)),
     ("experts", ("fino_sim.failures", "fino_sim.policies")),
     ("envs", ("fino_sim.envs",)),

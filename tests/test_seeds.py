@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 
 import fino_sim  # noqa: F401  (registers the ids, selects EGL before MuJoCo loads)
-from fino_sim.envs.base import RNG_STAGES, stage_rngs
-from fino_sim.rollout import make_env
+from fino_sim.seeds import RNG_STAGES, stage_rngs
 
 
 @pytest.fixture(scope="module")
 def env():
+    from fino_sim.rollout import make_env
+
     e = make_env("push", robot="Panda", size=32, fps=2.5)
     yield e
     e.close()
