@@ -24,6 +24,7 @@ import time
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 import fino_sim  # noqa: F401  (EGL before MuJoCo)
 from fino_sim import FailureSpec
@@ -99,6 +100,8 @@ def run_episode(env: PourEnv, seed: int, failure: FailureSpec | None) -> dict:
         nisland.append(d.nisland)
 
     sim.step2 = recording_step2
+    src = env.scene.body_ids["src"]
+    grip_ref, grip_rot, grip_shift = None, 0.0, 0.0
     try:
         env.reset(seed=seed, options={"failure": failure})
         wall, steps = 0.0, 0
@@ -108,6 +111,14 @@ def run_episode(env: PourEnv, seed: int, failure: FailureSpec | None) -> dict:
             _, _, term, trunc, info = env.step(a)
             wall += time.perf_counter() - t
             steps += 1
+            # how far the cup turns and shifts in the fingers while they hold it (from the first held step)
+            if env._finger_contact(src, env.bead_ids)[0]:
+                r_eef = env.eef_rot()
+                rel = (r_eef.inv() * Rotation.from_matrix(env.scene.body_xmat("src")),
+                       r_eef.inv().apply(env.scene.body_pos("src") - env.eef_pos()))
+                grip_ref = grip_ref or rel
+                grip_rot = max(grip_rot, float(np.degrees((grip_ref[0].inv() * rel[0]).magnitude())))
+                grip_shift = max(grip_shift, float(np.linalg.norm(rel[1] - grip_ref[1])))
             if term or trunc:
                 break
     finally:
@@ -115,7 +126,8 @@ def run_episode(env: PourEnv, seed: int, failure: FailureSpec | None) -> dict:
     return {"states": states, "pairs": pairs, "nefc": np.array(nefc), "niter": np.array(niter),
             "nisland": np.array(nisland), "wall_s": wall, "steps": steps, "info": info,
             "counts": dict(env.pour_counts) if hasattr(env, "pour_counts") else {},
-            "dst": (round(env._dst.max_disp, 4), round(env._dst.max_tilt, 1))}
+            "dst": (round(env._dst.max_disp, 4), round(env._dst.max_tilt, 1)),
+            "grip": (round(grip_rot, 1), round(1000 * grip_shift, 1))}
 
 
 def time_raw(runs: list, stride: int, chunks: int = 50) -> dict:
@@ -221,7 +233,7 @@ def main(argv=None) -> None:
     ref = min(raw["compiled"])
     head = ("| variant | settings | steps | raw s | raw ms/step | speed-up | episode s | rows/substep "
             "| solver iter/substep | position % | (collision %) | solve % | outcome | in target / on table | "
-            "dst disp m, tilt deg |")
+            "dst disp m, tilt deg | cup in fingers: turn deg, shift mm |")
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     splits = {}
@@ -235,7 +247,7 @@ def main(argv=None) -> None:
               f"{ref / best:.2f}x | {ep['wall_s']:.1f} | {ep['nefc'].mean():.0f} | {ep['niter'].mean():.1f} | "
               f"{100 * sp['position'] / sp['step']:.0f} | {100 * sp['collision'] / sp['step']:.0f} | "
               f"{100 * sp['solve'] / sp['step']:.0f} | {info.get('label')} {info.get('failure_types')} | "
-              f"{c.get('in_target')} / {c.get('on_table')} of {c.get('beads')} | {ep['dst']} |")
+              f"{c.get('in_target')} / {c.get('on_table')} of {c.get('beads')} | {ep['dst']} | {ep['grip']} |")
     print("\nContacts per substep by geom-pair class (mean over the episode):\n")
     tables = {name: contact_table(ep["pairs"], len(ep["states"])) for name, _, _, ep in runs}
     keys = sorted({k for t in tables.values() for k in t}, key=lambda k: -tables["compiled"].get(k, 0.0))

@@ -117,9 +117,9 @@ class PourEnv(FinoTaskEnv):
     solver = "CG"
     table_rgba = (0.1, 0.47, 0.47, 1.0)
     horizon_s = 30.0
-    #: contact filtering and solver settings (see :class:`PourPhysics`); the compiled ones until
-    #: TUNED_PHYSICS has passed the 50-seed validation (pass ``physics=TUNED_PHYSICS`` to try it)
-    physics: PourPhysics = COMPILED_PHYSICS
+    #: contact filtering and solver settings (see :class:`PourPhysics`); pass
+    #: ``physics=COMPILED_PHYSICS`` for the scene as compiled
+    physics: PourPhysics = TUNED_PHYSICS
 
     def __init__(self, *args, physics: PourPhysics | None = None, **kwargs):
         if physics is not None:
