@@ -17,8 +17,8 @@ Generated episodes are shared too: :func:`shared_episode_cache` is one cache fol
 counted (``tests/test_testing.py`` asserts its own cold generation) instead of making them again.
 
 The small on-disk datasets of :mod:`fino_sim.data.fixtures` are shared the same way: :func:`datasets` makes each
-(kind, options) once a session, on first use, for the tests that only read it (a test that changes one copies it
-first; the session fails at its end if a shared one was changed).
+(kind, options) once a run (once for all pytest-xdist workers), on first use, for the tests that only read it (a
+test that changes one copies it first; the session fails at its end if a shared one was changed).
 """
 from __future__ import annotations
 
@@ -106,13 +106,34 @@ class SharedDatasets:
     def _get(self, key: tuple, make):
         if key not in self._made:
             root = self._base / "-".join(map(str, key))
-            self._made[key] = make(root)
+            self._made[key] = _made_once(root, make)
             self._listings[root] = _listing(root)
         return self._made[key]
 
     def changed(self) -> list[str]:
         """The shared datasets whose files differ from when they were made (paths, sizes or mtimes)."""
         return [str(root) for root, before in self._listings.items() if _listing(root) != before]
+
+
+def _made_once(root: Path, make):
+    """``make(root)``, or what it returned when another pytest-xdist worker of this run made ``root`` first.
+
+    The first worker to take ``root``'s lock makes it and pickles the returned description beside it; the others
+    wait on the lock and load that. The fixture makers are seeded, so every worker would have made the same files.
+    """
+    import fcntl
+    import pickle
+
+    made = root.with_name(root.name + ".pkl")
+    with open(root.with_name(root.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if made.exists():
+            return pickle.loads(made.read_bytes())
+        value = make(root)
+        tmp = made.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(value))
+        tmp.replace(made)
+        return value
 
 
 def _listing(root: Path) -> dict[str, tuple]:
@@ -130,7 +151,12 @@ def _listing(root: Path) -> dict[str, tuple]:
 @pytest.fixture(scope="session")
 def datasets(tmp_path_factory):
     """The session's :class:`SharedDatasets`; at the end of the session, an error if a test changed one of them."""
-    shared = SharedDatasets(tmp_path_factory.mktemp("shared-datasets"))
+    # pytest-xdist workers share one folder (the run's base temp dir), so each dataset is made once per run
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    base = tmp_path_factory.getbasetemp().parent / "shared-datasets" if worker else tmp_path_factory.mktemp(
+        "shared-datasets")
+    base.mkdir(exist_ok=True)
+    shared = SharedDatasets(base)
     yield shared
     changed = shared.changed()
     assert not changed, f"a test changed the shared datasets {changed}; copy one before changing it"
