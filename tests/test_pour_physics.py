@@ -1,0 +1,70 @@
+"""The pour scene's contact filtering and solver settings (``envs/pour.py``'s ``PourPhysics``)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fino_sim.envs.pour import COMPILED_PHYSICS, TUNED_PHYSICS, WALL_BIT, PourEnv, PourPhysics
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("solver", "SGD", "solver"), ("cone", "round", "cone"), ("iterations", 0, "iterations"),
+    ("wall_table_every", -1, "wall_table_every"), ("tip_deg", 90.0, "tip_deg"), ("ls_tolerance", 1.0, "ls_tolerance"),
+    ("impratio", 0.5, "impratio"),
+])
+def test_bad_settings_name_the_field(field, value, words):
+    with pytest.raises(ValueError, match=words):
+        PourPhysics(**{field: value})
+
+
+def test_the_tuned_settings_are_the_default():
+    assert PourEnv.physics is TUNED_PHYSICS
+    assert COMPILED_PHYSICS.wall_table_every == 1 and COMPILED_PHYSICS.tip_deg is None
+    with pytest.raises(TypeError, match="PourPhysics"):
+        PourEnv(physics={"tolerance": 1e-4})
+
+
+def _collide(m, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """MuJoCo's contype/conaffinity filter: may geom a[i] touch geom b[j]?"""
+    ta, ca = m.geom_contype[a][:, None], m.geom_conaffinity[a][:, None]
+    tb, cb = m.geom_contype[b][None, :], m.geom_conaffinity[b][None, :]
+    return ((ta & cb) | (tb & ca)) != 0
+
+
+@pytest.mark.sim
+def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
+    import mujoco
+
+    from fino_sim.rollout import make_env
+
+    env = make_env("pour", robot="Panda", render=False, audio=False)
+    env.reset(seed=0)
+    m = env.scene.sim.model._model
+    static = np.flatnonzero((m.body_weldid[m.geom_bodyid] == 0) & ((m.geom_contype | m.geom_conaffinity) > 0))
+    beads = np.array([m.body_geomadr[b] for b in env.bead_ids[:3]])
+    walls = env._cup_walls("dst")
+    assert len(walls) >= 16 and len(static) > 0
+    try:
+        assert not _collide(m, walls, static).any()                # a standing cup rests on its bottom disc
+        assert _collide(m, walls, beads).all()                     # beads still meet every wall
+        pos = env.scene.body_pos("dst")
+        tilt = np.deg2rad(TUNED_PHYSICS.tip_deg + 10)
+        env.scene.set_pose("dst", pos, (np.cos(tilt / 2), np.sin(tilt / 2), 0.0, 0.0))
+        mujoco.mj_forward(m, env.scene.sim.data._data)
+        env._update_walls()
+        assert _collide(m, walls, static).all() and _collide(m, walls, beads).all()
+        env.scene.set_pose("dst", pos)
+        mujoco.mj_forward(m, env.scene.sim.data._data)
+        env._update_walls()
+        assert not _collide(m, walls, static).any()
+        assert (m.geom_contype[walls] == WALL_BIT).all()
+        # the compiled settings give back the compiled bits and options
+        env.physics = COMPILED_PHYSICS
+        env._apply_physics()
+        assert (m.geom_contype == env._bits0[0]).all() and (m.geom_conaffinity == env._bits0[1]).all()
+        assert m.opt.tolerance == COMPILED_PHYSICS.tolerance
+    finally:
+        env.physics = TUNED_PHYSICS
+        env._apply_physics()
+        env.reset(seed=0)
+    assert m.opt.tolerance == TUNED_PHYSICS.tolerance and not _collide(m, walls, static).any()
