@@ -6,10 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
+from labelled_data import make_labelled_dataset
 
-from fino_sim.data import layout as L
 from fino_sim.detector import FinoNetConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,54 +31,10 @@ T = _load_table1()
 
 def make_tiny_dataset(root, tasks=("place", "pour"), per_label=6, size=32, n_frames=8, fps=10.0, audio_s=0.3,
                       seed=0):
-    """A generate-like dataset with ``per_label`` successes and failures per task (6 leave each label 3 train, 1 val
-    and 2 test bags under the reference split). Failures show a red square in their last frames and a click in
-    their audio; episodes.jsonl gives pour failures the types spill, spill, drop in turn (place: drop)."""
-    import soundfile as sf
-    import tifffile
-    from PIL import Image
-
-    root = Path(root)
-    rng = np.random.default_rng(seed)
-    lines, counts = [], {}
-    times = np.arange(n_frames) / fps
-    third = n_frames // 3
-    phases = {"approach": [0.0, float(times[third - 1])],
-              "manipulate": [float(times[third]), float(times[2 * third - 1])],
-              "retreat": [float(times[2 * third]), float(times[-1])]}
-    for task in tasks:
-        rows = ["name,label,start"]
-        for bag in range(1, 2 * per_label + 1):
-            label = bag % 2
-            rgb_dir, depth_dir = L.rgb_dir(root, task, bag), L.depth_dir(root, task, bag)
-            rgb_dir.mkdir(parents=True)
-            depth_dir.mkdir(parents=True)
-            for i, t in enumerate(times):
-                img = np.full((size, size, 3), 220, np.uint8) + rng.integers(0, 20, (size, size, 3), dtype=np.uint8)
-                if label and i >= 2 * third:
-                    img[4:12, 4:12] = (200, 30, 30)
-                Image.fromarray(img).save(rgb_dir / f"{L.frame_name(i)}{L.RGB_EXT}", compress_level=1)
-                (rgb_dir / f"{L.frame_name(i)}{L.STAMP_EXT}").write_text(f"{t:.6f}\n")
-                tifffile.imwrite(depth_dir / f"{L.frame_name(i)}{L.DEPTH_EXT}",
-                                 (1000 + rng.integers(0, 30, (size, size))).astype(np.uint16))
-            n = int(audio_s * L.SAMPLE_RATE)
-            wav = 300 * rng.standard_normal(n)
-            if label:
-                wav[n // 2:n // 2 + 400] += 20000 * np.exp(-np.arange(400) / 80)
-            path = L.audio_path(root, task, bag)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sf.write(str(path), np.clip(wav, -32768, 32767).astype(np.int16), L.SAMPLE_RATE, subtype="PCM_16")
-            start = round(float(times[2 * third]), 6) if label else -1.0
-            rows.append(f"{bag},{label},{start}")
-            types = ([["spill"], ["spill"], ["drop"]][(bag // 2) % 3] if task == "pour" else ["drop"]) if label else []
-            lines.append(json.dumps({"task": task, "bag": bag, "seed": len(lines), "label": label, "phases": phases,
-                                     "failure_types": types, "onset": start if label else None}))
-            counts.setdefault(task, {"0": 0, "1": 0})[str(label)] += 1
-        L.annotation_path(root, task).write_text("\n".join(rows) + "\n")
-    (root / L.EPISODES_FILE).write_text("\n".join(lines) + "\n")
-    (root / L.DATASET_FILE).write_text(json.dumps({"schema_version": L.SCHEMA_VERSION, "generator": "tests",
-                                                   "config": {"size": size, "fps": fps}, "counts": counts}))
-    return root
+    """The Table I tests' dataset (:func:`labelled_data.make_labelled_dataset`): 6 successes and failures per
+    task, a red square in the last frames of failures, failure types in episodes.jsonl (pour: spill, spill, drop)."""
+    return make_labelled_dataset(root, tasks, per_label, size, n_frames, fps, audio_s, seed, square=(4, 12),
+                                 failure_types=True)
 
 
 # ---- units ---------------------------------------------------------------------------------------
