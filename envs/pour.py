@@ -1,7 +1,7 @@
 """Pour (FAILURE action folder ``pour``)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -86,6 +86,10 @@ COMPILED_PHYSICS = PourPhysics()
 #: 100-iteration cap at every step without converging. Without them it converges, and a tolerance
 #: of 1e-4 stops it where 1e-8 iterated on (1e-3 lets Baxter's grip on the lug slip).
 TUNED_PHYSICS = PourPhysics(wall_table_every=0, tip_deg=30.0, tolerance=1e-4)
+#: Each robot's default. Panda holds its tab from above with a lighter grip that slips at the 1e-4
+#: tolerance (clean seeds 0 and 1 drop the cup), so it keeps the compiled tolerance and gets only
+#: the wall filtering.
+ROBOT_PHYSICS = {"Baxter": TUNED_PHYSICS, "Panda": replace(TUNED_PHYSICS, tolerance=1e-8)}
 
 
 class PourEnv(FinoTaskEnv):
@@ -117,9 +121,9 @@ class PourEnv(FinoTaskEnv):
     solver = "CG"
     table_rgba = (0.1, 0.47, 0.47, 1.0)
     horizon_s = 30.0
-    #: contact filtering and solver settings (see :class:`PourPhysics`); pass
-    #: ``physics=COMPILED_PHYSICS`` for the scene as compiled
-    physics: PourPhysics = TUNED_PHYSICS
+    #: contact filtering and solver settings (see :class:`PourPhysics`): ``ROBOT_PHYSICS[robot]``
+    #: unless given; ``physics=COMPILED_PHYSICS`` gives the scene as compiled
+    physics: PourPhysics | None = None
 
     def __init__(self, *args, physics: PourPhysics | None = None, **kwargs):
         if physics is not None:
@@ -131,6 +135,8 @@ class PourEnv(FinoTaskEnv):
     def _setup_robot(self):
         # the first hook after the scene is compiled: the settings hold from the arm's homing on
         super()._setup_robot()
+        if self.physics is None:
+            self.physics = ROBOT_PHYSICS[self.robot]
         self._apply_physics()
 
     def _cup_walls(self, name: str) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fino_sim.envs.pour import COMPILED_PHYSICS, TUNED_PHYSICS, WALL_BIT, PourEnv, PourPhysics
+from fino_sim.envs.pour import COMPILED_PHYSICS, ROBOT_PHYSICS, TUNED_PHYSICS, WALL_BIT, PourEnv, PourPhysics
 
 
 @pytest.mark.parametrize("field, value, words", [
@@ -17,8 +17,9 @@ def test_bad_settings_name_the_field(field, value, words):
         PourPhysics(**{field: value})
 
 
-def test_the_tuned_settings_are_the_default():
-    assert PourEnv.physics is TUNED_PHYSICS
+def test_each_robot_has_tuned_defaults():
+    assert ROBOT_PHYSICS["Baxter"] is TUNED_PHYSICS
+    assert ROBOT_PHYSICS["Panda"].wall_table_every == 0 and ROBOT_PHYSICS["Panda"].tolerance == 1e-8
     assert COMPILED_PHYSICS.wall_table_every == 1 and COMPILED_PHYSICS.tip_deg is None
     with pytest.raises(TypeError, match="PourPhysics"):
         PourEnv(physics={"tolerance": 1e-4})
@@ -39,6 +40,7 @@ def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
 
     env = make_env("pour", robot="Panda", render=False, audio=False)
     env.reset(seed=0)
+    assert env.physics is ROBOT_PHYSICS["Panda"]
     m = env.scene.sim.model._model
     static = np.flatnonzero((m.body_weldid[m.geom_bodyid] == 0) & ((m.geom_contype | m.geom_conaffinity) > 0))
     beads = np.array([m.body_geomadr[b] for b in env.bead_ids[:3]])
@@ -64,7 +66,7 @@ def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
         assert (m.geom_contype == env._bits0[0]).all() and (m.geom_conaffinity == env._bits0[1]).all()
         assert m.opt.tolerance == COMPILED_PHYSICS.tolerance
     finally:
-        env.physics = TUNED_PHYSICS
+        env.physics = ROBOT_PHYSICS["Panda"]
         env._apply_physics()
         env.reset(seed=0)
-    assert m.opt.tolerance == TUNED_PHYSICS.tolerance and not _collide(m, walls, static).any()
+    assert m.opt.tolerance == ROBOT_PHYSICS["Panda"].tolerance and not _collide(m, walls, static).any()
