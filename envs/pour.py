@@ -80,7 +80,7 @@ class PourPhysics:
 #: The settings the pour scene compiled with before they were tuned (robosuite's options, every
 #: wall segment on the table): the reference for ``bench/pour_physics.py``.
 COMPILED_PHYSICS = PourPhysics()
-#: The pour's settings (``python bench/pour_physics.py`` measures them against the compiled ones).
+#: Baxter's pour settings (``python bench/pour_physics.py`` measures them against the compiled ones).
 #: A standing cup rests on its bottom disc alone: its 16-20 walls gave 60-80 redundant contacts
 #: on the table, and with them the bead-pile island (beads, their cup, the gripper) ran CG to its
 #: 100-iteration cap at every step without converging. Without them it converges, and a tolerance

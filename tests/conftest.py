@@ -121,12 +121,12 @@ def _made_once(root: Path, make):
     The first worker to take ``root``'s lock makes it and pickles the returned description beside it; the others
     wait on the lock and load that. The fixture makers are seeded, so every worker would have made the same files.
     """
-    import fcntl
     import pickle
 
+    from fino_sim.testing.checks import _file_lock
+
     made = root.with_name(root.name + ".pkl")
-    with open(root.with_name(root.name + ".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with _file_lock(root.with_name(root.name + ".lock")):
         if made.exists():
             return pickle.loads(made.read_bytes())
         value = make(root)
