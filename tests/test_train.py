@@ -174,6 +174,11 @@ def test_mfcc_cache_gives_the_reader_s_items_and_is_never_stale(data, tmp_path, 
     monkeypatch.setattr(C, "read_audio", lambda *a: calls.append(1) or real_read(*a))
     cached[0]
     assert calls == []                                  # served from the cache
+    CachedFailureDataset(data, split="val", preprocess=pre)[0]
+    assert calls == []                                  # by every dataset of the process
+    CachedFailureDataset(data, split="val", preprocess=pre, cache=False)[0]
+    assert calls == [1]                                 # unless it is turned off
+    calls.clear()
     # a rewritten WAV (new size and time) is read again and gives its own MFCCs
     copy = tmp_path / "copy"
     shutil.copytree(data, copy)

@@ -6,8 +6,11 @@ low resolution. :class:`CachedFailureDataset` loads the frames through a :class:
 without the audio modality (but requiring the same files, so it indexes the same bags) and adds the MFCCs
 from an in-memory cache, computed by :func:`fino_sim.data.preprocess.network_inputs` exactly as
 ``FailureDataset`` does. A cache entry is keyed by the WAV's path, size and modification time and by the
-whole preprocessing config, so a rewritten file or another preprocessing is never served stale. Each
-DataLoader worker holds its own cache; with persistent workers it lives for the whole run.
+whole preprocessing config, so a rewritten file or another preprocessing is never served stale. The cache
+belongs to the process, shared by every dataset in it: the train, val and test splits and every run of a
+sweep (``bench/table1.py`` trains two dozen models on one dataset) compute each bag's MFCCs once. Each
+DataLoader worker holds its own; with persistent workers it lives for the whole run. An entry is a
+20 x 3500 float32 tensor at the paper's preprocessing (280 kB): a 1,000-episode dataset holds 280 MB.
 """
 from __future__ import annotations
 
@@ -18,6 +21,9 @@ from torch.utils.data import Dataset
 
 from . import preprocess as P
 from .reader import MODALITIES, FailureDataset, read_audio
+
+#: (WAV path, size, mtime_ns, preprocessing) -> MFCC tensor, for every CachedFailureDataset of this process
+_MFCC_CACHE: dict[tuple, Any] = {}
 
 
 class CachedFailureDataset(Dataset):
@@ -36,7 +42,6 @@ class CachedFailureDataset(Dataset):
         self.cache_enabled = bool(cache)
         self.base = FailureDataset(root, modalities=vision or ("audio",), require=req, **kwargs)
         self._by_key = {r.key: r for r in self.base.episodes}
-        self._mfcc: dict[tuple, Any] = {}
 
     # the FailureDataset interface the training loop uses
     def __len__(self) -> int:
@@ -76,11 +81,11 @@ class CachedFailureDataset(Dataset):
         """The bag's MFCC tensor (n_mfcc x n_windows), from the cache when its WAV and preprocessing are unchanged."""
         st = os.stat(rec.audio)
         key = (str(rec.audio), st.st_size, st.st_mtime_ns, repr(sorted(self.preprocess.to_dict().items())))
-        if self.cache_enabled and key in self._mfcc:
-            return self._mfcc[key]
+        if self.cache_enabled and key in _MFCC_CACHE:
+            return _MFCC_CACHE[key]
         audio = P.network_inputs(None, None, read_audio(rec.audio, self.preprocess), self.preprocess)["audio"]
         if self.cache_enabled:
-            self._mfcc[key] = audio
+            _MFCC_CACHE[key] = audio
         return audio
 
     def __getitem__(self, i: int) -> dict[str, Any]:
