@@ -1,6 +1,7 @@
 """The paper's Table I on a generated dataset: modality ablation, audio on pour, learning curve (run by hand).
 
     python bench/table1.py run --data data/sim --out runs/table1                 # the three experiments, FINO-Net rows
+    python bench/table1.py run --data data/sim --out runs/table1 --workers 2     # two runs at a time (one per core)
     python bench/table1.py run --data data/sim --out runs/table1 --rows finonet,pretrained,vgg [--vgg-weights F]
     python bench/table1.py report --out runs/table1                               # table1.md + table1.png from the log
     python bench/table1.py steptime --config small                                # ms per training step per variant
@@ -27,6 +28,7 @@ results (data, config, epochs, ...); a rerun with other settings is refused, nam
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -37,6 +39,8 @@ from pathlib import Path
 from typing import Any, Optional, Sequence
 
 import numpy as np
+
+from fino_sim.jobs import LocalBackend
 
 TASK_ORDER = ("push", "place", "pour", "put_in", "put_on")
 EXPERIMENTS = ("ablation", "pour", "curve")
@@ -75,6 +79,7 @@ class Table1Config:
     batch_size: Optional[int] = None
     lr: Optional[float] = None
     threads: int = 1
+    workers: int = 1
     progress: bool = False
 
     def __post_init__(self):
@@ -93,7 +98,7 @@ class Table1Config:
         for n in self.n_train:
             if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
                 raise ValueError(f"n_train entries must be positive integers or None (all), got {n!r}")
-        for name in ("epochs", "patience", "threads"):
+        for name in ("epochs", "patience", "threads", "workers"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -339,13 +344,29 @@ def run_table1(cfg: Table1Config, log=None) -> dict:
     done = {RunKey.from_dict(e["key"]) for e in read_log(path) if e.get("kind") == "run"}
     keys = plan(cfg, _train_size(cfg))
     todo = [k for k in keys if k not in done]
-    print(f"table1: {len(keys)} runs, {len(keys) - len(todo)} already in {path}, {len(todo)} to train", file=log)
-    for i, key in enumerate(todo, 1):
-        entry = train_one(cfg, key, types, log=log)
+    print(f"table1: {len(keys)} runs, {len(keys) - len(todo)} already in {path}, {len(todo)} to train"
+          + (f" on {cfg.workers} workers" if cfg.workers > 1 and len(todo) > 1 else ""), file=log)
+    if cfg.workers > 1:
+        # the costliest runs first, so that the cheap ones (audio only, small subsets) fill the last gaps
+        train_n = _train_size(cfg)
+        todo.sort(key=lambda k: -(k.n_train or train_n) * (0.2 if k.modalities == ("audio",) else 1.0))
+    finished = []
+
+    def on_result(_i: int, entry: dict) -> None:
         append_log(path, entry)
-        print(f"[{i}/{len(todo)}] {entry['model_name']} seed {key.seed} n_train {entry['train_n']}: test F1 "
-              f"{entry['overall']['f1']:.3f} (val {entry['val_f1']:.3f}), {entry['wall_s']:.0f} s", file=log)
+        finished.append(entry)
+        print(f"[{len(finished)}/{len(todo)}] {entry['model_name']} seed {entry['key']['seed']} n_train "
+              f"{entry['train_n']}: test F1 {entry['overall']['f1']:.3f} (val {entry['val_f1']:.3f}), "
+              f"{entry['wall_s']:.0f} s", file=log, flush=True)
+
+    # each worker keeps its process-wide MFCC cache (fino_sim.data.cache) for all the runs it trains
+    LocalBackend(workers=cfg.workers).run(todo, functools.partial(_train_job, cfg, types), on_result)
     return write_report(out, keys)
+
+
+def _train_job(cfg: Table1Config, types: dict, key: RunKey) -> dict:
+    """One run as a job of fino_sim.jobs (module-level, so that a spawned worker can unpickle it)."""
+    return train_one(cfg, key, types, log=sys.stderr)
 
 
 # ---- the report ----------------------------------------------------------------------------------
@@ -370,6 +391,17 @@ def _tasks(entries: list[dict]) -> list[str]:
     return [t for t in TASK_ORDER if t in found] + sorted(found - set(TASK_ORDER))
 
 
+def _run_order(entry: dict) -> tuple:
+    """Variant, then the modality rows in Table I's order, then seed and training-set size."""
+    from fino_sim.detector.model import VARIANTS
+
+    k = entry["key"]
+    mods = tuple(k["modalities"])
+    row = FINONET_MODALITIES.index(mods) if mods in FINONET_MODALITIES else len(FINONET_MODALITIES)
+    variant = VARIANTS.index(k["variant"]) if k["variant"] in VARIANTS else len(VARIANTS)
+    return variant, row, mods, k["seed"], math.inf if k["n_train"] is None else k["n_train"]
+
+
 def build_report(lines: list[dict], keys: Optional[Sequence[RunKey]] = None) -> dict:
     """Group the log's runs (those of ``keys``, or all) into the three experiments' rows."""
     runs = [e for e in lines if e.get("kind") == "run"]
@@ -378,6 +410,7 @@ def build_report(lines: list[dict], keys: Optional[Sequence[RunKey]] = None) -> 
         runs = [e for e in runs if RunKey.from_dict(e["key"]) in wanted]
     settings = next((e for e in lines if e.get("kind") == "settings"), {})
     reference = next((e for e in lines if e.get("kind") == "reference"), None)
+    runs.sort(key=_run_order)                # the table's row order, whatever order the runs finished in
     full = [e for e in runs if e["key"]["n_train"] is None]
     rows: dict[str, list[dict]] = {}
     for e in full:
@@ -609,6 +642,8 @@ def main(argv=None) -> int:
     r.add_argument("--patience", type=int, default=8)
     r.add_argument("--tasks", default="all")
     r.add_argument("--progress", action="store_true", help="a progress bar per run")
+    r.add_argument("--workers", type=int, default=1,
+                   help="runs trained at once, each in its own process with --threads threads (default 1)")
     st = sub.choices["steptime"]
     st.add_argument("--rows", type=_names, default=("finonet", "pretrained", "vgg"))
     st.add_argument("--steps", type=int, default=3)
@@ -620,7 +655,7 @@ def main(argv=None) -> int:
             cfg = Table1Config(data=a.data, out=a.out, config=a.config, image_size=a.image_size, frames=a.frames,
                                seeds=a.seeds, epochs=a.epochs, patience=a.patience, rows=a.rows,
                                experiments=a.experiments, n_train=a.n_train, vgg_weights=a.vgg_weights,
-                               tasks=a.tasks, threads=a.threads, progress=a.progress)
+                               tasks=a.tasks, threads=a.threads, workers=a.workers, progress=a.progress)
             run_table1(cfg)
             print(f"wrote {Path(a.out) / 'table1.md'} and {Path(a.out) / 'table1.png'}")
         elif a.cmd == "report":

@@ -54,6 +54,19 @@ def test_plan_dedups_and_maps_big_subsets_to_the_whole_split():
         T.Table1Config(data=".", out=".", rows=("resnet",))
 
 
+def test_report_rows_follow_table_i_order_not_the_order_runs_finished():
+    def run(mods, seed, n=None, variant="finonet"):
+        name = "-".join(["FINO-Net", *(m.upper() for m in mods)])
+        return {"kind": "run", "model_name": name, "per_task": {},
+                "key": {"variant": variant, "modalities": list(mods), "seed": seed, "n_train": n}}
+    finished = [run(("rgb", "depth", "audio"), 1), run(("audio",), 0), run(("rgb", "depth", "audio"), 0, 100),
+                run(("rgb",), 1), run(("rgb",), 0), run(("rgb", "depth", "audio"), 0)]
+    rep = T.build_report(finished)
+    assert list(rep["rows"]) == ["FINO-Net-RGB", "FINO-Net-AUDIO", "FINO-Net-RGB-DEPTH-AUDIO"]
+    assert [e["key"]["seed"] for e in rep["rows"]["FINO-Net-RGB"]] == [0, 1]
+    assert [e["key"]["seed"] for e in rep["curve"][None]] == [0, 1]
+
+
 def test_pour_subsets_count_spills_successes_and_other_failures():
     preds = [{"task": "pour", "bag": "1", "label": 1, "score": 0.9},     # spill caught
              {"task": "pour", "bag": "2", "label": 1, "score": 0.2},     # spill missed
