@@ -4,6 +4,7 @@
     python bench/table1.py run --data data/sim --out runs/table1 --workers 2     # two runs at a time (one per core)
     python bench/table1.py run --data data/sim --out runs/table1 --rows finonet,pretrained,vgg [--vgg-weights F]
     python bench/table1.py report --out runs/table1                               # table1.md + table1.png from the log
+    python bench/table1.py wrong --out runs/table1 --model FINO-Net-RGB-D-A       # the test episodes it gets wrong
     python bench/table1.py steptime --config small                                # ms per training step per variant
 
 Experiments (``--experiments``, default all three):
@@ -548,6 +549,42 @@ def write_report(out, keys: Optional[Sequence[RunKey]] = None) -> dict:
     return rep
 
 
+# ---- the episodes a model gets wrong -------------------------------------------------------------
+
+def wrong_episodes(lines: list[dict], model_name: str, types: dict, threshold: float = 0.5) -> list[dict]:
+    """The test episodes that ``model_name``'s whole-split runs misclassify, most often wrong first: for each,
+    how many of the runs got it wrong, its label, failure types and mean failure score. ``types``:
+    :func:`test_types`. Reads each run's ``metrics.json`` (its test predictions)."""
+    runs = [e for e in lines if e.get("kind") == "run" and e["model_name"] == model_name
+            and e["key"]["n_train"] is None]
+    if not runs:
+        names = sorted({e["model_name"] for e in lines if e.get("kind") == "run"})
+        raise ValueError(f"no whole-split run of {model_name!r} in the log; models there: {', '.join(names)}")
+    found: dict[tuple[str, str], dict] = {}
+    for e in runs:
+        path = Path(e["run_dir"]) / "metrics.json"
+        if not path.exists():
+            raise ValueError(f"{path} does not exist: the log's run {e['key']} has no metrics.json")
+        for pred in json.loads(path.read_text())["test_predictions"]:
+            k = (pred["task"], str(pred["bag"]))
+            d = found.setdefault(k, {"task": k[0], "bag": k[1], "label": int(pred["label"]), "scores": [],
+                                     "types": list(types.get(k, ()))})
+            d["scores"].append(float(pred["score"]))
+    out = []
+    for d in found.values():
+        wrong = sum((sc >= threshold) != bool(d["label"]) for sc in d["scores"])
+        if wrong:
+            out.append({"task": d["task"], "bag": d["bag"], "label": d["label"], "types": d["types"],
+                        "wrong": wrong, "runs": len(d["scores"]), "mean_score": float(np.mean(d["scores"]))})
+    out.sort(key=lambda d: (-d["wrong"] / d["runs"], TASK_ORDER.index(d["task"]) if d["task"] in TASK_ORDER
+                            else len(TASK_ORDER), d["task"], _bag_sort(d["bag"])))
+    return out
+
+
+def _bag_sort(bag: str):
+    return (0, int(bag), "") if bag.isdigit() else (1, 0, bag)
+
+
 # ---- ms per training step, without data --------------------------------------------------------
 
 def step_time_table(config="small", rows: Sequence[str] = ("finonet", "pretrained", "vgg"), steps: int = 3,
@@ -649,6 +686,9 @@ def main(argv=None) -> int:
     st.add_argument("--steps", type=int, default=3)
     rp = sub.add_parser("report", help="table1.md and table1.png from the log only")
     rp.add_argument("--out", required=True)
+    wr = sub.add_parser("wrong", help="the test episodes a model's runs get wrong, with a `fino-sim show` line each")
+    wr.add_argument("--out", required=True)
+    wr.add_argument("--model", default="FINO-Net-RGB-D-A", help="a model name of the table (default FINO-Net-RGB-D-A)")
     a = p.parse_args(argv)
     try:
         if a.cmd == "run":
@@ -661,6 +701,19 @@ def main(argv=None) -> int:
         elif a.cmd == "report":
             write_report(a.out)
             print(f"wrote {Path(a.out) / 'table1.md'} and {Path(a.out) / 'table1.png'}")
+        elif a.cmd == "wrong":
+            lines = read_log(Path(a.out) / LOG)
+            settings = next((e for e in lines if e.get("kind") == "settings"), None)
+            if settings is None:
+                raise ValueError(f"{Path(a.out) / LOG} has no settings line; run `python bench/table1.py run` first")
+            rows = wrong_episodes(lines, a.model, test_types(settings["data"], settings["tasks"]))
+            print(f"{a.model}: {len(rows)} test episodes wrong in at least one run\n")
+            print("| episode | label | failure types | wrong runs | mean failure score |\n|---|---|---|---|---|")
+            for r in rows:
+                print(f"| {r['task']}/{r['bag']} | {'failure' if r['label'] else 'success'} | "
+                      f"{', '.join(r['types']) or '-'} | {r['wrong']}/{r['runs']} | {r['mean_score']:.2f} |")
+            if rows:
+                print(f"\nfino-sim show {settings['data']} --bag {rows[0]['task']}/{rows[0]['bag']} --out show/")
         else:
             rows = step_time_table(a.config, a.rows, a.steps, a.threads, a.image_size, a.frames)
             r0 = rows[0]

@@ -149,3 +149,14 @@ def test_table1_end_to_end_resumes_and_refuses_other_settings(tmp_path):
         T.run_table1(T.Table1Config(**{**cfg.__dict__, "epochs": 2}), log=io.StringIO())
     assert T.main(["report", "--out", str(out)]) == 0
     assert T.main(["report", "--out", str(tmp_path / "none")]) == 2
+
+    # the episodes the model gets wrong: as many misses over the runs as their accuracies say
+    lines = T.read_log(out / T.LOG)
+    wrong = T.wrong_episodes(lines, "FINO-Net-RGB", T.test_types(data))
+    full = [e for e in lines if e["kind"] == "run" and e["key"]["n_train"] is None]
+    misses = sum((1 - e["overall"]["accuracy"]) * e["overall"]["n"] for e in full)
+    assert sum(w["wrong"] for w in wrong) == round(misses)
+    assert all(w["runs"] == 2 and 1 <= w["wrong"] <= 2 for w in wrong)
+    assert [w["wrong"] for w in wrong] == sorted((w["wrong"] for w in wrong), reverse=True)
+    assert T.main(["wrong", "--out", str(out), "--model", "FINO-Net-RGB"]) == 0
+    assert T.main(["wrong", "--out", str(out), "--model", "FINO-Net-X"]) == 2
