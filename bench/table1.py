@@ -41,6 +41,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from fino_sim.data.reader import _bag_key
 from fino_sim.jobs import LocalBackend
 
 TASK_ORDER = ("push", "place", "pour", "put_in", "put_on")
@@ -343,13 +344,13 @@ def run_table1(cfg: Table1Config, log=None) -> dict:
     if not any(e.get("kind") == "reference" for e in read_log(path)):
         append_log(path, reference_entry(cfg.data, cfg.tasks, types))
     done = {RunKey.from_dict(e["key"]) for e in read_log(path) if e.get("kind") == "run"}
-    keys = plan(cfg, _train_size(cfg))
+    train_n = _train_size(cfg)
+    keys = plan(cfg, train_n)
     todo = [k for k in keys if k not in done]
     print(f"table1: {len(keys)} runs, {len(keys) - len(todo)} already in {path}, {len(todo)} to train"
           + (f" on {cfg.workers} workers" if cfg.workers > 1 and len(todo) > 1 else ""), file=log)
     if cfg.workers > 1:
         # the costliest runs first, so that the cheap ones (audio only, small subsets) fill the last gaps
-        train_n = _train_size(cfg)
         todo.sort(key=lambda k: -(k.n_train or train_n) * (0.2 if k.modalities == ("audio",) else 1.0))
     finished = []
 
@@ -577,12 +578,8 @@ def wrong_episodes(lines: list[dict], model_name: str, types: dict, threshold: f
             out.append({"task": d["task"], "bag": d["bag"], "label": d["label"], "types": d["types"],
                         "wrong": wrong, "runs": len(d["scores"]), "mean_score": float(np.mean(d["scores"]))})
     out.sort(key=lambda d: (-d["wrong"] / d["runs"], TASK_ORDER.index(d["task"]) if d["task"] in TASK_ORDER
-                            else len(TASK_ORDER), d["task"], _bag_sort(d["bag"])))
+                            else len(TASK_ORDER), d["task"], _bag_key(d["bag"])))
     return out
-
-
-def _bag_sort(bag: str):
-    return (0, int(bag), "") if bag.isdigit() else (1, 0, bag)
 
 
 # ---- ms per training step, without data --------------------------------------------------------
