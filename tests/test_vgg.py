@@ -270,8 +270,8 @@ def test_expected_variant_differs_from_a_finonet_checkpoint(tmp_path):
     """A variant left out of the stored config dict (its default) still counts in the expected-config check."""
     from dataclasses import replace
 
-    from detector.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-    from detector.model import FinoNet, FinoNetConfig
+    from fino_sim.detector.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+    from fino_sim.detector.model import FinoNet, FinoNetConfig
 
     cfg = FinoNetConfig.small()
     path = save_checkpoint(tmp_path / "m.pt", FinoNet(cfg, ("rgb",)))
