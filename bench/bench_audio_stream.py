@@ -45,14 +45,13 @@ import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-MODULES = ("__init__", "audio", "contacts", "dsp", "materials", "stream", "synth")
 CONTROL_DT = 0.05
 
 
 # ---- the two implementations ---------------------------------------------------------------------
 def today() -> types.SimpleNamespace:
-    from fino_sim.sensors import audio, contacts, synth
-    return types.SimpleNamespace(name="today", audio=audio, contacts=contacts, synth=synth)
+    from fino_sim.sensors import audio, contacts
+    return types.SimpleNamespace(name="today", audio=audio, contacts=contacts)
 
 
 def at_commit(commit: str, folder: Path) -> types.SimpleNamespace:
@@ -63,14 +62,17 @@ def at_commit(commit: str, folder: Path) -> types.SimpleNamespace:
     name = f"_sensors_{sha.stdout.strip()}"
     pkg = folder / name
     pkg.mkdir(parents=True, exist_ok=True)
-    for mod in MODULES:
-        src = subprocess.run(["git", "show", f"{commit}:fino_sim/sensors/{mod}.py"], cwd=ROOT,
-                             capture_output=True, text=True)
-        if src.returncode:
-            raise SystemExit(f"bench_audio_stream: {commit} has no fino_sim/sensors/{mod}.py: {src.stderr.strip()}")
-        (pkg / f"{mod}.py").write_text(src.stdout)
+    listing = subprocess.run(["git", "ls-tree", "--name-only", commit, "fino_sim/sensors/"], cwd=ROOT,
+                             capture_output=True, text=True, check=True).stdout.split()
+    for path in (p for p in listing if p.endswith(".py")):
+        src = subprocess.run(["git", "show", f"{commit}:{path}"], cwd=ROOT, capture_output=True, text=True,
+                             check=True)
+        (pkg / Path(path).name).write_text(src.stdout)
+    for mod in ("audio", "contacts"):
+        if not (pkg / f"{mod}.py").exists():
+            raise SystemExit(f"bench_audio_stream: {commit} has no fino_sim/sensors/{mod}.py")
     sys.path.insert(0, str(folder))
-    mods = {m: importlib.import_module(f"{name}.{m}") for m in ("audio", "contacts", "synth")}
+    mods = {m: importlib.import_module(f"{name}.{m}") for m in ("audio", "contacts")}
     return types.SimpleNamespace(name=f"base {sha.stdout.strip()}", **mods)
 
 
@@ -131,7 +133,7 @@ class LiveLog:
 
 def offline(impl, rec: dict, seed: int):
     log = contact_log(impl, rec)
-    robot = impl.synth.RobotSoundLog()
+    robot = impl.audio.RobotSoundLog()
     for row in zip(*rec["robot"], strict=True):
         robot.append(*row)
     t0 = time.process_time()
@@ -149,7 +151,7 @@ def streamed(impls: list, rec: dict, seed: int) -> list:
     runs = []
     for impl in impls:
         live = LiveLog([contact_log(impl, rec, t) for t in ends])
-        runs.append([impl, live, impl.audio.AudioStream(np.random.default_rng(seed)), impl.synth.RobotSoundLog(),
+        runs.append([impl, live, impl.audio.AudioStream(np.random.default_rng(seed)), impl.audio.RobotSoundLog(),
                      0, 0.0, []])
     for k, t in enumerate(ends):
         for run in runs if k % 2 else runs[::-1]:
@@ -294,7 +296,7 @@ def bench_env(impls: list, task: str, robot: str, seed: int, repeats: int) -> No
         stream = type("AudioStream", (impl.audio.AudioStream,), {})
         for name in ("__init__", "advance", "finish"):
             setattr(stream, name, clock.wrap("audio", getattr(stream, name)))
-        robot_log = type("RobotSoundLog", (impl.synth.RobotSoundLog,), {})
+        robot_log = type("RobotSoundLog", (impl.audio.RobotSoundLog,), {})
         robot_log.append = clock.wrap("audio", robot_log.append)
         audio_mod.AudioStream, audio_mod.RobotSoundLog, contacts_mod.ContactLogger = stream, robot_log, logger
         try:

@@ -15,7 +15,8 @@ end reads ``to_int16(audio).astype(np.float32)`` without normalization, so these
 set its first MFCC.
 """
 from .dsp import to_int16
+from .robot_sound import RobotSoundLog
 from .stream import AudioStream, synthesize
-from .synth import AudioConfig, RobotSoundLog
+from .synth import AudioConfig
 
 __all__ = ["AudioConfig", "AudioStream", "RobotSoundLog", "synthesize", "to_int16"]

@@ -23,17 +23,8 @@ from scipy import signal
 
 from .dsp import Convolver, Filter, db_to_gain, room_ir
 from .materials import load_materials
-from .synth import (
-    FRAME,
-    ROBOT_BLOCK,
-    AudioConfig,
-    Background,
-    ContactSound,
-    RobotSound,
-    RobotSoundLog,
-    child_rngs,
-    draw,
-)
+from .robot_sound import RobotSound, RobotSoundLog
+from .synth import FRAME, ROBOT_BLOCK, AudioConfig, Background, ContactSound, child_rngs, draw
 
 
 def _arrays(contact_log):
