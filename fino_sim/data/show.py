@@ -172,6 +172,8 @@ def show_episode(root, bag: str = "pour/12", out_dir="show", max_frames: int = 1
     Returns {"gif": path, "audio_png": path or None}. Long episodes are subsampled to at most
     ``max_frames`` GIF frames (the GIF still plays in real time).
     """
+    from PIL import Image
+
     action, number = parse_bag(bag)
     ep = load_bag(root, action, number)
     out_dir = Path(out_dir)
@@ -180,7 +182,10 @@ def show_episode(root, bag: str = "pour/12", out_dir="show", max_frames: int = 1
     h, w = ep["rgb"][0].shape[:2]
     scaled_w = _PANEL if w < _PANEL else min(w, 320)
     depth_range = _depth_range(ep["depth"])
-    frames = [_gif_frame(ep, i, scaled_w, depth_range) for i in range(0, len(ep["rgb"]), stride)]
+    # GIF frames hold 256 colours; PIL's default (median cut) takes ~200 ms on a noisy 640-wide frame, the
+    # fast octree ~3 ms
+    frames = [_gif_frame(ep, i, scaled_w, depth_range).quantize(256, method=Image.Quantize.FASTOCTREE)
+              for i in range(0, len(ep["rgb"]), stride)]
     dt = float(np.median(np.diff(ep["timestamps"]))) if len(ep["timestamps"]) > 1 else 0.1
     gif = out_dir / f"{action}_{number}.gif"
     frames[0].save(gif, save_all=True, append_images=frames[1:], duration=max(20, round(1000 * dt * stride)), loop=0)
