@@ -4,32 +4,39 @@ import pytest
 
 from fino_sim.metrics import auroc, classification_metrics, majority_baseline, metrics_report
 
-sklearn_metrics = pytest.importorskip("sklearn.metrics")
 
-
-def _sklearn(y, s, threshold=0.5):
-    pred = (np.asarray(s) >= threshold).astype(int)
-    p, r, f, _ = sklearn_metrics.precision_recall_fscore_support(y, pred, average="weighted", zero_division=0)
-    return p, r, f, sklearn_metrics.accuracy_score(y, pred)
-
-
-@pytest.mark.parametrize("seed", range(12))
-def test_weighted_scores_match_sklearn(seed):
+def _check_against_sklearn(sklearn_metrics, seed: int) -> None:
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 60))
     y = rng.integers(0, 2, n)
     s = np.round(rng.random(n), 1)          # rounded: ties in the scores exercise the AUROC tie rule
+    pred = (s >= 0.5).astype(int)
     m = classification_metrics(y, s)
-    p, r, f, acc = _sklearn(y, s)
+    p, r, f, _ = sklearn_metrics.precision_recall_fscore_support(y, pred, average="weighted", zero_division=0)
+    acc = sklearn_metrics.accuracy_score(y, pred)
     assert m["precision"] == pytest.approx(p) and m["recall"] == pytest.approx(r)
     assert m["f1"] == pytest.approx(f) and m["accuracy"] == pytest.approx(acc)
     assert m["n"] == n
-    cm = sklearn_metrics.confusion_matrix(y, (s >= 0.5).astype(int), labels=[0, 1]).tolist()
-    assert m["confusion"] == cm
+    assert m["confusion"] == sklearn_metrics.confusion_matrix(y, pred, labels=[0, 1]).tolist()
     if len(set(y.tolist())) == 2:
         assert m["auroc"] == pytest.approx(sklearn_metrics.roc_auc_score(y, s))
     else:
         assert m["auroc"] is None
+
+
+def test_weighted_scores_match_sklearn():
+    """Twelve random cases (2-59 episodes, tied scores, sometimes one class only) against scikit-learn.
+
+    One test rather than one per case: scikit-learn takes about 2 s to import, and pytest-xdist would deal the
+    cases out to every worker, each importing it. scikit-learn comes with librosa, so it is always there.
+    """
+    import sklearn.metrics as sklearn_metrics
+
+    for seed in range(12):
+        try:
+            _check_against_sklearn(sklearn_metrics, seed)
+        except AssertionError as e:
+            raise AssertionError(f"case seed={seed}: {e}") from e
 
 
 def test_hand_worked_case():
@@ -49,8 +56,9 @@ def test_hand_worked_case():
 def test_majority_baseline():
     y = np.array([1, 1, 1, 0, 0])
     b = majority_baseline(y)
-    p, r, f, acc = _sklearn(y, np.ones(5))
-    assert (b["precision"], b["recall"], b["f1"], b["accuracy"]) == pytest.approx((p, r, f, acc))
+    # all predicted 1: class 1 has precision 3/5, recall 1, F1 0.75; class 0 scores 0 (no prediction);
+    # weighted by support 3:2, precision 0.6 * 0.6, recall 0.6, F1 0.6 * 0.75
+    assert (b["precision"], b["recall"], b["f1"], b["accuracy"]) == pytest.approx((0.36, 0.6, 0.45, 0.6))
     assert b["confusion"] == [[0, 2], [0, 3]] and b["auroc"] == 0.5
     assert majority_baseline([0, 1])["confusion"] == [[1, 0], [1, 0]]    # a tie predicts success
     assert majority_baseline([1, 1])["auroc"] is None

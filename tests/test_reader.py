@@ -337,6 +337,32 @@ def test_color_jitter_same_change_for_every_frame():
     np.testing.assert_allclose(P.color_jitter(frames, (1.0, 1.0, 1.0, 0.0)), frames, atol=1e-6)
 
 
+def _hsv_cases():
+    rng = np.random.default_rng(3)
+    x = rng.random((2, 16, 16, 3), dtype=np.float32)
+    tied = x.copy()
+    tied[..., 1] = tied[..., 0]                              # red and green tie for the maximum
+    yield from (x, tied, np.repeat(x[..., :1], 3, axis=-1),  # grey: no hue, s = 0
+                (np.round(x * 4) / 4).astype(np.float32),   # many ties, zeros and ones
+                np.zeros_like(x), np.ones_like(x), x.astype(np.float64))
+
+
+@pytest.mark.parametrize("case", range(7))
+def test_hsv_conversions_are_matplotlibs_bit_for_bit(case):
+    """color_jitter's own HSV conversions against matplotlib's: equal bytes and dtype, also for hue 1.0 and
+    a hue shifted past 1 (the Table I runs were trained with matplotlib's)."""
+    from matplotlib.colors import hsv_to_rgb, rgb_to_hsv
+
+    x = list(_hsv_cases())[case]
+    hsv = P._rgb_to_hsv(x)
+    assert hsv.dtype == rgb_to_hsv(x).dtype and hsv.tobytes() == rgb_to_hsv(x).tobytes()
+    shifted, top = hsv.copy(), hsv.copy()
+    shifted[..., 0] = (shifted[..., 0] + 0.93) % 1.0
+    top[..., 0] = 1.0
+    for h in (hsv, shifted, top):
+        assert P._hsv_to_rgb(h).dtype == hsv_to_rgb(h).dtype and P._hsv_to_rgb(h).tobytes() == hsv_to_rgb(h).tobytes()
+
+
 def test_dataloader_batches(gen_fx):
     loader = torch.utils.data.DataLoader(FailureDataset(gen_fx.root, split="all"), batch_size=3)
     batch = next(iter(loader))
