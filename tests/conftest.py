@@ -32,8 +32,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 
-import fino_sim  # noqa: F401, E402  (sets MUJOCO_GL before mujoco loads: MuJoCo picks its GL backend on import)
-
 #: Node id of the running test (setup and call phases) when it is not marked ``sim``, else None.
 _UNMARKED: list[str | None] = [None]
 #: MjModel constructors guarded by :func:`_guard` (robosuite compiles its scenes through ``from_xml_string``).
@@ -51,7 +49,17 @@ def _guard(name: str, original):
     return staticmethod(compile_model)
 
 
+def _runs_no_tests(config) -> bool:
+    """True in the pytest-xdist controller, which only hands tests out to its workers (pytest-xdist's rule for
+    starting one): it need not import fino_sim and MuJoCo, and the workers start that much sooner."""
+    return (getattr(config.option, "dist", "no") != "no" and not config.getoption("collectonly")
+            and not hasattr(config, "workerinput"))
+
+
 def pytest_configure(config):
+    if _runs_no_tests(config):
+        return
+    import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads: MuJoCo picks its GL backend on import)
     import mujoco
 
     for name in _CONSTRUCTORS:
