@@ -59,7 +59,7 @@ def _runs_no_tests(config) -> bool:
 def pytest_configure(config):
     if _runs_no_tests(config):
         return
-    import fino_sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads: MuJoCo picks its GL backend on import)
+    import fino_sim  # noqa: F401, I001  (sets MUJOCO_GL before mujoco loads, which picks its GL backend on import)
     import mujoco
 
     for name in _CONSTRUCTORS:
