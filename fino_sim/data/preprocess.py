@@ -394,7 +394,7 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
 
 
 def _rgb_to_hsv(x: np.ndarray) -> np.ndarray:
-    """``matplotlib.colors.rgb_to_hsv`` for (..., 3) RGB in [0, 1], bit for bit, in a quarter of its time.
+    """``matplotlib.colors.rgb_to_hsv`` for (..., 3) RGB in [0, 1], bit for bit, 3-4x faster.
 
     The same float operations on the same dtype (float32 at least), element by element; masked ufuncs
     (``where=``) replace boolean indexing, and where two channels tie for the maximum, blue wins over green
@@ -415,7 +415,7 @@ def _rgb_to_hsv(x: np.ndarray) -> np.ndarray:
 
 
 def _hsv_to_rgb(hsv: np.ndarray) -> np.ndarray:
-    """``matplotlib.colors.hsv_to_rgb`` for (..., 3) HSV in [0, 1], bit for bit, in half its time.
+    """``matplotlib.colors.hsv_to_rgb`` for (..., 3) HSV in [0, 1], bit for bit, 2x faster.
 
     The same expressions (``f``, ``q`` and ``t`` in float64, as there, rounded once to the output dtype);
     one ``np.choose`` per channel over the sextant (0-5, and 6 for grey: s == 0 gives v) replaces the

@@ -1,0 +1,21 @@
+#!/bin/bash
+# Times the fast suite (pytest -m "not sim") of two checkouts in turn, ROUNDS rounds, so that both see the same
+# machine noise. Each run has its own checkout first on sys.path and reads its own pyproject.toml.
+#
+#   bash bench/bench_fast_suite.sh OLD_CHECKOUT NEW_CHECKOUT [ROUNDS] [pyc]
+#
+# "pyc" lets Python keep .pyc files (its default; some sandboxes set PYTHONDONTWRITEBYTECODE=1), after one short
+# warm-up run of each checkout. Prints per run: the test summary, then checkout, wall, user and sys seconds.
+set -euo pipefail
+old=$(cd "$1" && pwd); new=$(cd "$2" && pwd); rounds=${3:-3}; mode=${4:-nopyc}
+unset_pyc=()
+if [ "$mode" = pyc ]; then unset_pyc=(-u PYTHONDONTWRITEBYTECODE); fi
+fast() {   # fast DIR [PYTEST ARGS...]
+  local d=$1; shift
+  (cd "$d" && /usr/bin/time -f "$d $mode %e s wall %U user %S sys" env "${unset_pyc[@]}" PYTHONPATH="$d:$d/tests" \
+    python -m pytest -p no:cacheprovider -q -m "not sim" "$@" 2>&1 | tail -2)
+}
+if [ "$mode" = pyc ]; then for d in "$old" "$new"; do fast "$d" tests/test_layers.py > /dev/null; done; fi
+for _ in $(seq "$rounds"); do
+  for d in "$old" "$new"; do fast "$d"; done
+done
