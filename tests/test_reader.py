@@ -353,14 +353,17 @@ def test_hsv_conversions_are_matplotlibs_bit_for_bit(case):
     a hue shifted past 1 (the Table I runs were trained with matplotlib's)."""
     from matplotlib.colors import hsv_to_rgb, rgb_to_hsv
 
+    def same(ours, ref):
+        return ours.dtype == ref.dtype and ours.tobytes() == ref.tobytes()
+
     x = list(_hsv_cases())[case]
     hsv = P._rgb_to_hsv(x)
-    assert hsv.dtype == rgb_to_hsv(x).dtype and hsv.tobytes() == rgb_to_hsv(x).tobytes()
+    assert same(hsv, rgb_to_hsv(x))
     shifted, top = hsv.copy(), hsv.copy()
     shifted[..., 0] = (shifted[..., 0] + 0.93) % 1.0
     top[..., 0] = 1.0
     for h in (hsv, shifted, top):
-        assert P._hsv_to_rgb(h).dtype == hsv_to_rgb(h).dtype and P._hsv_to_rgb(h).tobytes() == hsv_to_rgb(h).tobytes()
+        assert same(P._hsv_to_rgb(h), hsv_to_rgb(h))
 
 
 def test_dataloader_batches(gen_fx):
