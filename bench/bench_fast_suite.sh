@@ -5,15 +5,19 @@
 #   bash bench/bench_fast_suite.sh OLD_CHECKOUT NEW_CHECKOUT [ROUNDS] [pyc]
 #
 # "pyc" lets Python keep .pyc files (its default; some sandboxes set PYTHONDONTWRITEBYTECODE=1), after one short
-# warm-up run of each checkout. Prints per run: the test summary, then checkout, wall, user and sys seconds.
+# warm-up run of each checkout. Prints per run: the test summary, then checkout, wall, user and sys seconds, and
+# the CPU time the hypervisor gave to others while this VM wanted it (steal, from /proc/stat; 0 on bare metal).
 set -euo pipefail
 old=$(cd "$1" && pwd); new=$(cd "$2" && pwd); rounds=${3:-3}; mode=${4:-nopyc}
 unset_pyc=()
 if [ "$mode" = pyc ]; then unset_pyc=(-u PYTHONDONTWRITEBYTECODE); fi
+steal() { awk '/^cpu /{print $9}' /proc/stat; }   # clock ticks, all CPUs together
 fast() {   # fast DIR [PYTEST ARGS...]
-  local d=$1; shift
+  local d=$1 s0; shift
+  s0=$(steal)
   (cd "$d" && /usr/bin/time -f "$d $mode %e s wall %U user %S sys" env "${unset_pyc[@]}" PYTHONPATH="$d:$d/tests" \
     python -m pytest -p no:cacheprovider -q -m "not sim" "$@" 2>&1 | tail -2)
+  echo "  steal $(( ($(steal) - s0) / $(getconf CLK_TCK) )) s"
 }
 if [ "$mode" = pyc ]; then for d in "$old" "$new"; do fast "$d" tests/test_layers.py > /dev/null; done; fi
 for _ in $(seq "$rounds"); do
