@@ -4,7 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fino_sim.envs.pour import COMPILED_PHYSICS, ROBOT_PHYSICS, TUNED_PHYSICS, WALL_BIT, PourEnv, PourPhysics
+
+def _pour():
+    """fino_sim.envs.pour, imported by the tests that use it: it imports robosuite (0.7 s), which every pytest-xdist
+    worker would otherwise pay while collecting this module, before its first test."""
+    import fino_sim.envs.pour as pour
+
+    return pour
 
 
 @pytest.mark.parametrize("field, value, words", [
@@ -14,15 +20,17 @@ from fino_sim.envs.pour import COMPILED_PHYSICS, ROBOT_PHYSICS, TUNED_PHYSICS, W
 ])
 def test_bad_settings_name_the_field(field, value, words):
     with pytest.raises(ValueError, match=words):
-        PourPhysics(**{field: value})
+        _pour().PourPhysics(**{field: value})
 
 
 def test_each_robot_has_tuned_defaults():
-    assert ROBOT_PHYSICS["Baxter"] is TUNED_PHYSICS
+    pour = _pour()
+    ROBOT_PHYSICS, COMPILED_PHYSICS = pour.ROBOT_PHYSICS, pour.COMPILED_PHYSICS
+    assert ROBOT_PHYSICS["Baxter"] is pour.TUNED_PHYSICS
     assert ROBOT_PHYSICS["Panda"].wall_table_every == 0 and ROBOT_PHYSICS["Panda"].tolerance == 1e-8
     assert COMPILED_PHYSICS.wall_table_every == 1 and COMPILED_PHYSICS.tip_deg is None
     with pytest.raises(TypeError, match="PourPhysics"):
-        PourEnv(physics={"tolerance": 1e-4})
+        pour.PourEnv(physics={"tolerance": 1e-4})
 
 
 def _collide(m, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -38,6 +46,8 @@ def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
 
     from fino_sim.rollout import make_env
 
+    pour = _pour()
+    ROBOT_PHYSICS, COMPILED_PHYSICS, TUNED_PHYSICS = pour.ROBOT_PHYSICS, pour.COMPILED_PHYSICS, pour.TUNED_PHYSICS
     env = make_env("pour", robot="Panda", render=False, audio=False)
     env.reset(seed=0)
     assert env.physics is ROBOT_PHYSICS["Panda"]
@@ -59,7 +69,7 @@ def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
         mujoco.mj_forward(m, env.scene.sim.data._data)
         env._update_walls()
         assert not _collide(m, walls, static).any()
-        assert (m.geom_contype[walls] == WALL_BIT).all()
+        assert (m.geom_contype[walls] == pour.WALL_BIT).all()
         # the compiled settings give back the compiled bits and options
         env.physics = COMPILED_PHYSICS
         env._apply_physics()
