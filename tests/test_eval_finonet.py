@@ -9,14 +9,14 @@ import pytest
 import torch
 
 from fino_sim.data import FailureDataset, SkippedBagsWarning, load_episode
-from fino_sim.data.fixtures import make_generated_like_fixture, make_real_fixture
 from fino_sim.data.preprocess import PreprocessConfig
 from fino_sim.eval.finonet import observation_inputs, select_frames
 
 
 @pytest.fixture(scope="module")
-def gen_root(tmp_path_factory):
-    return make_generated_like_fixture(tmp_path_factory.mktemp("g") / "sim").root
+def gen_root(datasets):
+    """make_generated_like_fixture's defaults, shared by the session (conftest.py): read, never changed."""
+    return datasets.generated().root
 
 
 def _dataset(root, cfg, **kw):
@@ -42,8 +42,8 @@ def test_adapter_inputs_equal_the_dataset_item_on_the_same_frames(gen_root, imag
         np.testing.assert_array_equal(frames, item["frames"].numpy())
 
 
-def test_adapter_inputs_equal_the_dataset_item_on_real_640x480_frames(tmp_path):
-    fx = make_real_fixture(tmp_path / "real")
+def test_adapter_inputs_equal_the_dataset_item_on_real_640x480_frames(datasets):
+    fx = datasets.real()
     cfg = PreprocessConfig(image_size=64)
     ds = _dataset(fx.root, cfg)
     rec = next(r for r in ds.episodes if r.key == "push/3")
