@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 
 
-def _pour():
+@pytest.fixture
+def pour():
     """fino_sim.envs.pour, imported by the tests that use it: it imports robosuite (0.7 s), which every pytest-xdist
     worker would otherwise pay while collecting this module, before its first test."""
-    import fino_sim.envs.pour as pour
+    import fino_sim.envs.pour as module
 
-    return pour
+    return module
 
 
 @pytest.mark.parametrize("field, value, words", [
@@ -18,17 +19,16 @@ def _pour():
     ("wall_table_every", -1, "wall_table_every"), ("tip_deg", 90.0, "tip_deg"), ("ls_tolerance", 1.0, "ls_tolerance"),
     ("impratio", 0.5, "impratio"),
 ])
-def test_bad_settings_name_the_field(field, value, words):
+def test_bad_settings_name_the_field(pour, field, value, words):
     with pytest.raises(ValueError, match=words):
-        _pour().PourPhysics(**{field: value})
+        pour.PourPhysics(**{field: value})
 
 
-def test_each_robot_has_tuned_defaults():
-    pour = _pour()
-    ROBOT_PHYSICS, COMPILED_PHYSICS = pour.ROBOT_PHYSICS, pour.COMPILED_PHYSICS
-    assert ROBOT_PHYSICS["Baxter"] is pour.TUNED_PHYSICS
-    assert ROBOT_PHYSICS["Panda"].wall_table_every == 0 and ROBOT_PHYSICS["Panda"].tolerance == 1e-8
-    assert COMPILED_PHYSICS.wall_table_every == 1 and COMPILED_PHYSICS.tip_deg is None
+def test_each_robot_has_tuned_defaults(pour):
+    panda = pour.ROBOT_PHYSICS["Panda"]
+    assert pour.ROBOT_PHYSICS["Baxter"] is pour.TUNED_PHYSICS
+    assert panda.wall_table_every == 0 and panda.tolerance == 1e-8
+    assert pour.COMPILED_PHYSICS.wall_table_every == 1 and pour.COMPILED_PHYSICS.tip_deg is None
     with pytest.raises(TypeError, match="PourPhysics"):
         pour.PourEnv(physics={"tolerance": 1e-4})
 
@@ -41,16 +41,14 @@ def _collide(m, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.sim
-def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
+def test_standing_walls_skip_the_table_and_tipped_ones_meet_it(pour):
     import mujoco
 
     from fino_sim.rollout import make_env
 
-    pour = _pour()
-    ROBOT_PHYSICS, COMPILED_PHYSICS, TUNED_PHYSICS = pour.ROBOT_PHYSICS, pour.COMPILED_PHYSICS, pour.TUNED_PHYSICS
     env = make_env("pour", robot="Panda", render=False, audio=False)
     env.reset(seed=0)
-    assert env.physics is ROBOT_PHYSICS["Panda"]
+    assert env.physics is pour.ROBOT_PHYSICS["Panda"]
     m = env.scene.sim.model._model
     static = np.flatnonzero((m.body_weldid[m.geom_bodyid] == 0) & ((m.geom_contype | m.geom_conaffinity) > 0))
     beads = np.array([m.body_geomadr[b] for b in env.bead_ids[:3]])
@@ -60,7 +58,7 @@ def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
         assert not _collide(m, walls, static).any()                # a standing cup rests on its bottom disc
         assert _collide(m, walls, beads).all()                     # beads still meet every wall
         pos = env.scene.body_pos("dst")
-        tilt = np.deg2rad(TUNED_PHYSICS.tip_deg + 10)
+        tilt = np.deg2rad(pour.TUNED_PHYSICS.tip_deg + 10)
         env.scene.set_pose("dst", pos, (np.cos(tilt / 2), np.sin(tilt / 2), 0.0, 0.0))
         mujoco.mj_forward(m, env.scene.sim.data._data)
         env._update_walls()
@@ -71,12 +69,12 @@ def test_standing_walls_skip_the_table_and_tipped_ones_meet_it():
         assert not _collide(m, walls, static).any()
         assert (m.geom_contype[walls] == pour.WALL_BIT).all()
         # the compiled settings give back the compiled bits and options
-        env.physics = COMPILED_PHYSICS
+        env.physics = pour.COMPILED_PHYSICS
         env._apply_physics()
         assert (m.geom_contype == env._bits0[0]).all() and (m.geom_conaffinity == env._bits0[1]).all()
-        assert m.opt.tolerance == COMPILED_PHYSICS.tolerance
+        assert m.opt.tolerance == pour.COMPILED_PHYSICS.tolerance
     finally:
-        env.physics = ROBOT_PHYSICS["Panda"]
+        env.physics = pour.ROBOT_PHYSICS["Panda"]
         env._apply_physics()
         env.reset(seed=0)
-    assert m.opt.tolerance == ROBOT_PHYSICS["Panda"].tolerance and not _collide(m, walls, static).any()
+    assert m.opt.tolerance == pour.ROBOT_PHYSICS["Panda"].tolerance and not _collide(m, walls, static).any()

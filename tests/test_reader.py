@@ -337,17 +337,20 @@ def test_color_jitter_same_change_for_every_frame():
     np.testing.assert_allclose(P.color_jitter(frames, (1.0, 1.0, 1.0, 0.0)), frames, atol=1e-6)
 
 
-def _hsv_cases():
+def _hsv_cases() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(3)
     x = rng.random((2, 16, 16, 3), dtype=np.float32)
     tied = x.copy()
     tied[..., 1] = tied[..., 0]                              # red and green tie for the maximum
-    yield from (x, tied, np.repeat(x[..., :1], 3, axis=-1),  # grey: no hue, s = 0
-                (np.round(x * 4) / 4).astype(np.float32),   # many ties, zeros and ones
-                np.zeros_like(x), np.ones_like(x), x.astype(np.float64))
+    return {"random": x, "red-green-tie": tied, "grey": np.repeat(x[..., :1], 3, axis=-1),   # grey: no hue, s = 0
+            "quarters": (np.round(x * 4) / 4).astype(np.float32),                              # ties, zeros, ones
+            "zeros": np.zeros_like(x), "ones": np.ones_like(x), "float64": x.astype(np.float64)}
 
 
-@pytest.mark.parametrize("case", range(7))
+HSV_CASES = _hsv_cases()
+
+
+@pytest.mark.parametrize("case", HSV_CASES)
 def test_hsv_conversions_are_matplotlibs_bit_for_bit(case):
     """color_jitter's own HSV conversions against matplotlib's: equal bytes and dtype, also for hue 1.0 and
     a hue shifted past 1 (the Table I runs were trained with matplotlib's)."""
@@ -356,7 +359,7 @@ def test_hsv_conversions_are_matplotlibs_bit_for_bit(case):
     def same(ours, ref):
         return ours.dtype == ref.dtype and ours.tobytes() == ref.tobytes()
 
-    x = list(_hsv_cases())[case]
+    x = HSV_CASES[case]
     hsv = P._rgb_to_hsv(x)
     assert same(hsv, rgb_to_hsv(x))
     shifted, top = hsv.copy(), hsv.copy()
