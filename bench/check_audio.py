@@ -25,6 +25,7 @@ from fino_sim.config import MODES, TASKS
 from fino_sim.rollout import make_env
 from fino_sim.sensors import SAMPLE_RATE
 from fino_sim.sensors import audio_checks as ac
+from fino_sim.validate import robot_contact_violations
 
 #: An episode clips too much above this share of its samples (|mix| > 1 before the clip).
 MAX_CLIP_SHARE = 1e-4
@@ -44,7 +45,12 @@ def pair_record(task: str, mode, seed: int, robot: str) -> dict:
             "clipped_samples": au.get("clipped_samples"), "clip_fraction": au.get("clip_fraction"),
             "loudest_300ms_dbfs": db, "loudest_at_s": t_loud,
             "radiated_energy_j": au.get("radiated_energy_j"), "dissipated_energy_j": au.get("dissipated_energy_j"),
-            "over_budget": au.get("over_budget"), "wall_s": round(time.perf_counter() - t0, 2)}
+            "over_budget": au.get("over_budget"),
+            # clean episodes only: the robot contacts a clean episode should not have (validate's rule)
+            "robot_contact_violations": None if mode is not None else [
+                {k: e[k] for k in ("link", "body", "impulse_ns", "first_s", "last_s")}
+                for e in robot_contact_violations(task, ep.robot_contacts)],
+            "wall_s": round(time.perf_counter() - t0, 2)}
 
 
 def run_pairs(robot: str, seeds: int, tasks, log) -> list[dict]:
@@ -113,6 +119,19 @@ def format_pairs(records: list[dict]) -> str:
             checks.append(f"{'ok' if share >= 0.9 else 'FAIL'} {robot} clean pours below the median place drop "
                           f"({drop_med:.1f} dBFS) in {int((gaps > 0).sum())}/{len(gaps)} ({100 * share:.0f} %); "
                           f"gap median {np.median(gaps):.1f} dB (range {gaps.min():.1f}..{gaps.max():.1f})")
+    for (robot, task, mode), rs in groups.items():
+        if mode != "none":
+            continue
+        logged = [r for r in rs if r.get("robot_contact_violations") is not None]
+        bad = [r for r in logged if r["robot_contact_violations"]]
+        if not logged:
+            checks.append(f"-- {robot} {task}/none: robot contacts not logged in these records")
+            continue
+        links = sorted({f"{v['link']}->{v['body']}" for r in bad for v in r["robot_contact_violations"]})
+        checks.append(f"{'FAIL' if bad else 'ok'} {robot} {task}/none: robot-contact violations in {len(bad)} of "
+                      f"{len(logged)} clean episodes" + (f" (seeds {sorted(r['seed'] for r in bad)}: "
+                                                         f"{', '.join(links)})" if bad else "")
+                      + (f"; {len(rs) - len(logged)} records without the log" if len(logged) < len(rs) else ""))
     n_bad = sum(c.startswith("FAIL") for c in checks)
     return "\n".join(lines + [""] + checks + [f"{len(records)} episodes; {n_bad} checks failed"])
 
