@@ -5,6 +5,12 @@ One command, one run; it prints markdown tables for the README:
     python bench/generate_bench.py                                     # Baxter and Panda, every task, seed 0
     python bench/generate_bench.py --tasks push --robots Panda --skip-workers     # a quick look (~1 min)
     python bench/generate_bench.py --skip-episodes --worker-tasks pour place --worker-n 2   # workers only
+    python bench/generate_bench.py --robots Baxter --domain failure randomized shifted --skip-limit --skip-naive \
+        --skip-workers                                                 # what a domain costs (docs/domains.md)
+
+``--domain`` names one or more domains (presets or files; default ``failure``): every episode, and every
+worker run, is measured once per domain, and with more than one the cost table gives each domain's
+episode seconds over the first domain's, per robot and task.
 
 **Episode** (per robot and task, 224x224 RGB-D at 10 fps, audio on, no injection, warm env): the wall
 seconds of ``reset`` + ``step(expert_action())`` until the episode ends + assembling the Episode +
@@ -336,8 +342,8 @@ def _helper(kind: str, env, factory):
 
 
 def measure_episode(robot: str, task: str, seed: int, out: Path, limit: bool, naive: bool,
-                    naive_samples: int) -> dict:
-    env = make_env(task, robot=robot, size=224, fps=10.0, audio=True)
+                    naive_samples: int, domain: str = "failure") -> dict:
+    env = make_env(task, robot=robot, size=224, fps=10.0, audio=True, domain=domain)
     env.reset(seed=seed)              # warm: the camera's GL context is made on the first reset
     CLOCK.reset()
     RECORDER.begin(env)
@@ -360,7 +366,8 @@ def measure_episode(robot: str, task: str, seed: int, out: Path, limit: bool, na
     wall = time.perf_counter() - t0
     parts = {c: CLOCK.totals.get(c, 0.0) for c in CATEGORIES}
     bench = CLOCK.totals.get("bench", 0.0)
-    row = {"robot": robot, "task": task, "seed": seed, "steps": steps, "frames": len(ep.timestamps),
+    row = {"robot": robot, "task": task, "domain": env.domain.name, "seed": seed, "steps": steps,
+           "frames": len(ep.timestamps),
            "label": ep.label, "invalid": ep.invalid, "episode_s": wall - bench, "bench_overhead_s": bench,
            **{f"{c}_s": v for c, v in parts.items()}}
     n_sub = int(round(env.dt / env.scene.model_timestep))
@@ -467,20 +474,20 @@ def run_generate(config: dict, env_vars: dict) -> dict:
             "worker_mb": workers}
 
 
-def measure_workers(robot: str, tasks: list[str], n: int, counts: list[int]) -> list[dict]:
+def measure_workers(robot: str, tasks: list[str], n: int, counts: list[int], domain: str = "failure") -> list[dict]:
     rows = []
     env_vars = dict(os.environ, OMP_NUM_THREADS="1")
     for w in counts:
         out = Path(tempfile.mkdtemp(prefix=f"gen_bench_{robot}_{w}w_"))
         try:
-            cfg = {"tasks": tasks, "n": n, "out": str(out), "workers": w, "robot": robot, "seed": 0}
+            cfg = {"tasks": tasks, "n": n, "out": str(out), "workers": w, "robot": robot, "seed": 0, "domain": domain}
             r = run_generate(cfg, env_vars)
         finally:
             shutil.rmtree(out, ignore_errors=True)
         s = r["summary"]
         # with 1 worker generate runs the episodes in its own process: that process is the worker
         worker_mb = r["worker_mb"] or [r["generate_mb"]]
-        rows.append({"robot": robot, "tasks": tasks, "episodes": s["generated"], "workers": w,
+        rows.append({"robot": robot, "tasks": tasks, "domain": domain, "episodes": s["generated"], "workers": w,
                      "wall_s": s["wall_s"], "process_wall_s": r["process_wall_s"],
                      "episodes_per_min": s["episodes_per_min"], "generate_mb": r["generate_mb"],
                      "worker_mb": worker_mb})
@@ -496,14 +503,14 @@ def _f(v, fmt="{:.2f}") -> str:
 
 
 def episode_table(rows: list[dict]) -> str:
-    head = ("| robot | task | steps | frames | episode s | physics | contacts | render | audio | write | "
+    head = ("| robot | task | domain | steps | frames | episode s | physics | contacts | render | audio | write | "
             "limit s (step + render + write) | episode / limit | naive s | naive / ours |")
-    lines = [head, "|" + "---|" * 2 + "---:|" * (head.count("|") - 3)]
+    lines = [head, "|" + "---|" * 3 + "---:|" * (head.count("|") - 4)]
     for r in rows:
         limit = ("n/a" if "limit_s" not in r else
                  f"{r['limit_s']:.2f} ({r['limit_step_s']:.2f} + {r['limit_render_s']:.2f} + {r['limit_write_s']:.2f})")
         lines.append(
-            f"| {r['robot']} | {r['task']} | {r['steps']} | {r['frames']} | {r['episode_s']:.2f} | "
+            f"| {r['robot']} | {r['task']} | {r['domain']} | {r['steps']} | {r['frames']} | {r['episode_s']:.2f} | "
             f"{r['physics_s']:.2f} | {r['contacts_s']:.2f} | {r['render_s']:.2f} | {r['audio_s']:.2f} | "
             f"{r['write_s']:.2f} | {limit} | {_f(r.get('ratio'), '{:.1f}x')} | {_f(r.get('naive_s'))} | "
             f"{_f(r.get('naive_ratio'), '{:.1f}x')} |")
@@ -511,28 +518,45 @@ def episode_table(rows: list[dict]) -> str:
 
 
 def worker_table(rows: list[dict]) -> str:
-    lines = ["| robot | tasks | episodes | workers | wall s | episodes / min | episodes / h per worker | "
+    lines = ["| robot | tasks | domain | episodes | workers | wall s | episodes / min | episodes / h per worker | "
              "vs 1 worker | peak RSS generate process (MB) | peak RSS per worker (MB) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         per_worker = ", ".join(f"{v:.0f}" for v in r["worker_mb"])
-        lines.append(f"| {r['robot']} | {','.join(r['tasks'])} | {r['episodes']} | {r['workers']} | "
+        lines.append(f"| {r['robot']} | {','.join(r['tasks'])} | {r['domain']} | {r['episodes']} | {r['workers']} | "
                      f"{r['wall_s']:.1f} | {r['episodes_per_min']:.2f} | "
                      f"{60 * r['episodes_per_min'] / r['workers']:.0f} | {_f(r['speedup'], '{:.2f}x')} | "
                      f"{r['generate_mb']:.0f} | {per_worker} |")
     return "\n".join(lines)
 
 
+def cost_table(rows: list[dict], domains: list[str]) -> str:
+    """Per (robot, task): each domain's episode seconds and its ratio to the first domain's."""
+    by = {(r["robot"], r["task"], r["domain"]): r for r in rows}
+    names = list(dict.fromkeys(r["domain"] for r in rows))
+    ref = names[0]
+    head = "| robot | task | " + " | ".join(f"{d} s" for d in names) + " | " + " | ".join(
+        f"{d} / {ref}" for d in names[1:]) + " |"
+    lines = [head, "|---|---|" + "---:|" * (2 * len(names) - 1)]
+    for robot, task in dict.fromkeys((r["robot"], r["task"]) for r in rows):
+        cells = [by.get((robot, task, d)) for d in names]
+        secs = [_f(c["episode_s"]) if c else "n/a" for c in cells]
+        base = cells[0]["episode_s"] if cells[0] else None
+        ratios = [_f(c["episode_s"] / base, "{:.2f}x") if c and base else "n/a" for c in cells[1:]]
+        lines.append(f"| {robot} | {task} | " + " | ".join(secs) + " | " + " | ".join(ratios) + " |")
+    return "\n".join(lines)
+
+
 def _mean_rows(rows: list[dict]) -> list[dict]:
-    """One row per (robot, task): numeric fields averaged over seeds."""
+    """One row per (robot, task, domain): numeric fields averaged over seeds."""
     groups: dict = defaultdict(list)
     for r in rows:
-        groups[(r["robot"], r["task"])].append(r)
+        groups[(r["robot"], r["task"], r["domain"])].append(r)
     out = []
-    for (robot, task), rs in groups.items():
-        row = {"robot": robot, "task": task}
+    for (robot, task, domain), rs in groups.items():
+        row = {"robot": robot, "task": task, "domain": domain}
         for k in rs[0]:
-            if k in ("robot", "task"):
+            if k in ("robot", "task", "domain"):
                 continue
             vals = [r[k] for r in rs if k in r]
             if vals and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
@@ -562,6 +586,8 @@ def main(argv=None) -> None:
     ap.add_argument("--worker-n", type=int, default=3,
                     help="episodes per task in each worker run (each worker also builds every task's env once)")
     ap.add_argument("--workers", nargs="+", type=int, default=[1, 2], help="worker counts to run")
+    ap.add_argument("--domain", nargs="+", default=["failure"], metavar="NAME",
+                    help="domains to measure (presets or .toml/.json files); with several, a cost table vs the first")
     ap.add_argument("--json", help="also write every measured figure to this JSON file")
     args = ap.parse_args(argv)
     if args.worker_n < 1 or args.naive_samples < 2:
@@ -585,19 +611,24 @@ def _run(args, report: dict) -> None:
         rows = []
         for robot in args.robots:
             for task in args.tasks:
-                for seed in args.seeds:
-                    out = Path(tempfile.mkdtemp(prefix="gen_bench_ep_"))
-                    r = measure_episode(robot, task, seed, out, not args.skip_limit, not args.skip_naive,
-                                        args.naive_samples)
-                    rows.append(r)
-                    print(f"  {robot} {task} seed {seed}: {r['episode_s']:.2f} s, {r['steps']} steps"
-                          + (f", limit {r['limit_s']:.2f} s" if "limit_s" in r else ""), flush=True)
-                close_all()   # one env (and its bench cameras) alive at a time
+                for domain in args.domain:
+                    for seed in args.seeds:
+                        out = Path(tempfile.mkdtemp(prefix="gen_bench_ep_"))
+                        r = measure_episode(robot, task, seed, out, not args.skip_limit, not args.skip_naive,
+                                            args.naive_samples, domain)
+                        rows.append(r)
+                        print(f"  {robot} {task} {r['domain']} seed {seed}: {r['episode_s']:.2f} s, "
+                              f"{r['steps']} steps"
+                              + (f", limit {r['limit_s']:.2f} s" if "limit_s" in r else ""), flush=True)
+                    close_all()   # one env (and its bench cameras) alive at a time
         report["episodes"] = rows
         table = _mean_rows(rows)
         print(f"\nEpisode wall seconds (224x224 RGB-D at 10 fps + audio, no injection, seeds "
               f"{','.join(map(str, args.seeds))}, warm env, one process):\n")
         print(episode_table(table))
+        if len(args.domain) > 1:
+            print(f"\nCost of each domain against {table[0]['domain']} (episode seconds, same seeds, one run):\n")
+            print(cost_table(table, args.domain))
         over = max(r["bench_overhead_s"] for r in rows)
         err = max((r.get("replay_err", 0.0) for r in rows), default=0.0)
         odd = [f"{r['robot']} {r['task']}" for r in rows if r["substeps"] != r["substeps_expected"]]
@@ -612,7 +643,8 @@ def _run(args, report: dict) -> None:
             tasks = args.worker_tasks or args.tasks
             print(f"\ngenerate {robot} {','.join(tasks)}, {args.worker_n} per task, workers {args.workers} ...",
                   flush=True)
-            wrows += measure_workers(robot, tasks, args.worker_n, args.workers)
+            for domain in args.domain:
+                wrows += measure_workers(robot, tasks, args.worker_n, args.workers, domain)
         report["workers"] = wrows
         print(f"\nfino_sim.data.generate ({args.worker_n} episodes per task, 224x224, audio, cold start: worker "
               "start-up and env builds included):\n")

@@ -19,6 +19,8 @@ import numpy as np
 from gymnasium import spaces
 
 from fino_sim.config import CROP_BOX, DEFAULT_ROBOT, ROBOTS, SensorConfig, check_choice, check_mode, check_task
+from fino_sim.domains import Domain, draw_episode, load_domain
+from fino_sim.domains.draws import is_identity
 from fino_sim.failures import FailureSpec, Injection
 from fino_sim.policies.base import Expert, down
 from fino_sim.seeds import RNG_STAGES, stage_rngs  # noqa: F401  (RNG_STAGES re-exported)
@@ -44,6 +46,36 @@ HEAD_CAM_POS = np.array([-0.16, -0.15, 1.78])
 HEAD_CAM_TARGET = np.array([0.06, -0.15, TABLE_TOP_Z])
 
 
+class SpeedScaledExpert:
+    """The task's expert module with its sampled speeds (parameters named ``*speed*`` and ``slow``, all m/s)
+    times ``scale`` (the domain's ``expert_speed_scale`` draw; at 1.0 the parameters are returned untouched)."""
+
+    def __init__(self, module):
+        self.module = module
+        self.scale = 1.0
+
+    def sample_params(self, rng):
+        params = self.module.sample_params(rng)
+        if self.scale != 1.0:
+            params = {k: (v * self.scale if ("speed" in k or k == "slow") else v) for k, v in params.items()}
+        return params
+
+    def __getattr__(self, name):
+        return getattr(self.module, name)
+
+
+def kelvin_rgb(kelvin: float) -> np.ndarray:
+    """RGB of a black body at ``kelvin`` relative to 6500 K's (Tanner Helland's fit of the CIE colour matching
+    tables, 1000-40000 K; within a few % of the tables here): 6500 K gives (1, 1, 1) exactly."""
+    def raw(k):
+        t = k / 100.0
+        r = 1.0 if t <= 66 else min(1.0, 1.292936186 * (t - 60) ** -0.1332047592)
+        g = (0.39008157876 * math.log(t) - 0.63184144378) if t <= 66 else 1.129890861 * (t - 60) ** -0.0755148492
+        b = 1.0 if t >= 66 else (0.0 if t <= 19 else 0.54320678911 * math.log(t - 10) - 1.19625408914)
+        return np.clip([r, g, b], 0.0, 1.0)
+    return raw(kelvin) / raw(6500.0)
+
+
 def look_at(pos, target) -> np.ndarray:
     f = np.asarray(target, float) - pos
     f /= np.linalg.norm(f)
@@ -64,14 +96,16 @@ class FinoTaskEnv(gym.Env):
 
     def __init__(self, task: str | None = None, robot: str = DEFAULT_ROBOT, size: int = 224, fps: float = 10.0,
                  render: bool = True, depth_noise: bool = True, arm_camera: bool = False, audio: bool = True,
-                 render_mode: str | None = None, mesh_fraction: float = 0.1):
+                 render_mode: str | None = None, mesh_fraction: float = 0.1, domain: Domain | str | None = None):
         if task is not None and task != self.task_name:
             raise ValueError(f"{type(self).__name__} is task {self.task_name!r}, got task={task!r}")
         check_choice("robot", robot, ROBOTS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.robot = robot
-        self.policy = importlib.import_module(REGISTRY[check_task(self.task_name)].expert)
+        #: what the episodes are drawn from (``fino_sim.domains``; None: the ``failure`` preset)
+        self.domain = load_domain(domain)
+        self.policy = SpeedScaledExpert(importlib.import_module(REGISTRY[check_task(self.task_name)].expert))
         self.sensors = SensorConfig(size=size, fps=fps, depth_noise=depth_noise, arm_camera=arm_camera, render=render,
                                     mesh_fraction=mesh_fraction)
         self.use_audio = audio
@@ -79,7 +113,9 @@ class FinoTaskEnv(gym.Env):
         self.metadata = dict(self.metadata, render_fps=fps)
         head_camera = (HEAD_CAM_POS, look_at(HEAD_CAM_POS, HEAD_CAM_TARGET))
         self.scene = FinoScene(robot, self._bodies(), self._markers(), head_camera,
-                               solver=self.solver, mesh_fraction=self.sensors.mesh_fraction if render else None)
+                               solver=self.solver, mesh_fraction=self.sensors.mesh_fraction if render else None,
+                               textures=self.domain.textured, extra_lights=self.domain.max_lights - 1)
+        self._domain_writes: list = []
         self.dt = self.scene.control_timestep
         self._setup_robot()
         self._home_robot()
@@ -225,6 +261,9 @@ class FinoTaskEnv(gym.Env):
             check_mode(self.task_name, failure.mode)
         self.failure = failure
         rng = self._stage_rngs(seed)
+        self.domain_draws = draw_episode(self.domain, rng["domain"])
+        self._identity = is_identity(self.domain_draws)
+        self.policy.scale = self.domain_draws["expert_speed_scale"]
         self.scene.rng = rng["scene"]  # robosuite samplers draw from env.rng
         self.scene.reset()
         self._grip_fault(False)
@@ -238,6 +277,9 @@ class FinoTaskEnv(gym.Env):
         self.to_inject = Injection.of(failure, self.task_name)
         self.randomization = self._randomize_common(rng["layout"])
         self.randomization.update(self._initialize(rng["layout"]))
+        self._apply_domain_objects()
+        self._apply_robot_look()
+        self.randomization["domain"] = {"name": self.domain.name, "draws": self.domain_draws}
         sim.forward()
         self._left_park = self._left_park_pose() if self._act_left is not None else None
         self.layout.update(home=self.eef_pos())  # every expert starts and ends here
@@ -343,21 +385,156 @@ class FinoTaskEnv(gym.Env):
 
     # --- internals ----------------------------------------------------------------------------------
     def _randomize_common(self, rng) -> dict:
+        """Table colour and lights: the ``layout`` stage draws the table tint, the light scale and the arena
+        light's position offset (the ranges are the domain's); table colour and texture, added lights, light
+        direction and colour temperature come from the domain's draws."""
         m = self.scene.sim.model
+        d, dr = self.domain, self.domain_draws
         out = {}
-        tint = rng.uniform(-0.04, 0.02, 3)
+        tint = rng.uniform(d.table_tint[0], d.table_tint[1], 3)
         table_geoms = [i for i in range(m.ngeom) if (m.geom_id2name(i) or "").startswith("table_visual")]
+        table_rgba = np.array(self.table_rgba) if dr["table_rgb"] is None else np.r_[dr["table_rgb"], 1.0]
         for i in table_geoms:
-            m.geom_matid[i] = -1
-            m.geom_rgba[i] = np.clip(np.array(self.table_rgba) + np.r_[tint, 0], 0, 1)
+            m.geom_matid[i] = self._texture_material(dr["table_texture"])
+            m.geom_rgba[i] = np.clip(table_rgba + np.r_[tint, 0], 0, 1)
+        n_own = m.nlight - self.scene._extra_lights     # the arena's own lights (1), then the domain's
         if not hasattr(self, "_light_nominal"):
-            self._light_nominal = (m.light_diffuse.copy(), m.light_pos.copy())
-        k = rng.uniform(0.75, 1.15)
-        m.light_diffuse[:] = np.clip(self._light_nominal[0] * k, 0, 1)
-        m.light_pos[:] = self._light_nominal[1] + rng.uniform(-0.3, 0.3, self._light_nominal[1].shape)
+            self._light_nominal = (m.light_diffuse.copy(), m.light_pos.copy(), m.light_dir.copy())
+        k = rng.uniform(d.light_scale[0], d.light_scale[1])
+        m.light_diffuse[:n_own] = np.clip(self._light_nominal[0][:n_own] * k, 0, 1)
+        m.light_pos[:n_own] = self._light_nominal[1][:n_own] + rng.uniform(
+            d.light_offset_m[0], d.light_offset_m[1], self._light_nominal[1][:n_own].shape)
+        if not self._identity["lights"] or n_own < m.nlight:
+            self._domain_lights(k, n_own)
         out["light_scale"] = round(float(k), 4)
         out["table_tint"] = [round(float(v), 4) for v in tint]
         return out
+
+    def _domain_lights(self, k: float, n_own: int) -> None:
+        """The domain's lights: colour temperature on every light, each light's direction tilted by its draw
+        about a drawn azimuth, and the added lights on (``light_count``) at their nominal pose plus the
+        domain's offset, with the arena light's intensity scale."""
+        m = self.scene.sim.model._model
+        dr = self.domain_draws
+        colour = kelvin_rgb(dr["light_temperature_k"])
+        offsets = np.reshape(dr["extra_light_offset_m"], (-1, 3))
+        for i in range(m.nlight):
+            if i >= n_own:
+                m.light_active[i] = int(i < dr["light_count"])
+                m.light_diffuse[i] = np.clip(self._light_nominal[0][i] * k, 0, 1)
+                m.light_pos[i] = self._light_nominal[1][i] + offsets[i - n_own]
+            m.light_diffuse[i] = np.clip(m.light_diffuse[i] * colour, 0, 1)
+            tilt, az = math.radians(dr["light_tilt_deg"][i]), math.radians(dr["light_azimuth_deg"][i])
+            d0 = self._light_nominal[2][i] / np.linalg.norm(self._light_nominal[2][i])
+            a = np.cross(d0, [math.cos(az), math.sin(az), 0.0])
+            if tilt > 0 and np.linalg.norm(a) > 1e-9:
+                from scipy.spatial.transform import Rotation
+
+                d0 = Rotation.from_rotvec(a / np.linalg.norm(a) * tilt).apply(d0)
+            m.light_dir[i] = d0
+
+    def _texture_material(self, family: str) -> int:
+        """Material id of a texture family compiled into the model (-1: ``none``, a flat colour)."""
+        if family == "none":
+            return -1
+        return int(self.scene.sim.model._model.material(f"fino_mat_{family}").id)
+
+    def _domain_write(self, array: np.ndarray, index, value) -> None:
+        """Write ``value`` into ``array[index]`` and remember it, so that the next episode puts the value back
+        if its task did not set it anew (a factor on a mass never compounds over episodes)."""
+        before = np.array(array[index], copy=True)
+        array[index] = value
+        self._domain_writes.append((array, index, before, np.array(array[index], copy=True)))
+
+    def _undo_domain_writes(self) -> None:
+        for array, index, before, written in reversed(self._domain_writes):
+            if np.array_equal(array[index], written):
+                array[index] = before
+        self._domain_writes = []
+
+    def _apply_domain_objects(self) -> None:
+        """The domain's draws on the task objects, after the task drew its own values: mass (and inertia) and
+        sliding friction factors, a hue rotation of each geom's colour, a texture family. Identity draws
+        (the ``failure`` preset's) write nothing."""
+        import colorsys
+
+        self._undo_domain_writes()
+        m = self.scene.sim.model._model
+        dr, ident = self.domain_draws, self._identity
+        mat = self._texture_material(dr["object_texture"]) if self.domain.textured else None
+        hue = dr["object_hue_shift_deg"] / 360.0
+        for spec in self.scene._bodies:
+            b = self.scene.body_ids[spec.name]
+            if not ident["mass"]:
+                s = dr["object_mass_scale"]
+                self._domain_write(m.body_mass, b, m.body_mass[b] * s)
+                self._domain_write(m.body_inertia, b, m.body_inertia[b] * s)
+            for g in range(int(m.body_geomadr[b]), int(m.body_geomadr[b] + m.body_geomnum[b])):
+                if not ident["friction"]:
+                    self._domain_write(m.geom_friction, (g, 0), m.geom_friction[g, 0] * dr["object_friction_scale"])
+                if not ident["hue"]:
+                    h, li, sa = colorsys.rgb_to_hls(*m.geom_rgba[g, :3])
+                    self._domain_write(m.geom_rgba, (g, slice(0, 3)), colorsys.hls_to_rgb((h + hue) % 1.0, li, sa))
+                if mat is not None:
+                    self._domain_write(m.geom_matid, g, mat)
+
+    #: robot material finishes: (specular, shininess, reflectance)
+    _FINISH = {"matte": (0.05, 0.05, 0.0), "satin": (0.3, 0.3, 0.0), "glossy": (0.8, 0.8, 0.05)}
+
+    def _apply_robot_look(self) -> None:
+        """Robot and gripper paint and finish. A paint colour replaces the colour of the robot's painted
+        materials (robosuite's Baxter red, Panda white: any material with chroma > 0.3 or mean > 0.45), scaled
+        by each material's own brightness relative to the brightest, so shading between parts survives;
+        dark trim stays. Off (robosuite's look) when the draws say so."""
+        m = self.scene.sim.model._model
+        if not hasattr(self, "_robot_mats"):
+            bodies = set(self.robot_bodies.tolist())
+            grip = set(int(b) for b in np.r_[self.finger_bodies, self._gripper_bodies()])
+            mats, flat = {}, {}
+            for g in range(m.ngeom):
+                if m.geom_bodyid[g] in bodies and m.geom_group[g] == 1:
+                    part = "gripper" if m.geom_bodyid[g] in grip or "gripper" in (m.material(int(m.geom_matid[g])).name
+                                                                                 if m.geom_matid[g] >= 0 else "") \
+                        else "robot"
+                    if m.geom_matid[g] >= 0:
+                        mats[int(m.geom_matid[g])] = part
+                    else:
+                        flat[g] = part
+            self._robot_mats = mats
+            self._robot_flat = flat
+            self._robot_nominal = (m.mat_rgba.copy(), m.mat_specular.copy(), m.mat_shininess.copy(),
+                                   m.mat_reflectance.copy(), m.geom_rgba.copy())
+        dr = self.domain_draws
+        if self._identity["robot"] and not getattr(self, "_robot_painted", False):
+            return
+        rgba, spec, shin, refl, geom_rgba = self._robot_nominal
+        for i in self._robot_mats:
+            m.mat_rgba[i], m.mat_specular[i] = rgba[i], spec[i]
+            m.mat_shininess[i], m.mat_reflectance[i] = shin[i], refl[i]
+        for g in self._robot_flat:
+            m.geom_rgba[g] = geom_rgba[g]
+        self._robot_painted = not self._identity["robot"]
+        if not self._robot_painted:
+            return
+        paint = {"robot": dr["robot_rgb"], "gripper": dr["gripper_rgb"]}
+        painted = [c for c in [rgba[i, :3] for i in self._robot_mats] + [geom_rgba[g, :3] for g in self._robot_flat]
+                   if np.ptp(c) > 0.3 or c.mean() > 0.45]
+        top = max([float(c.max()) for c in painted], default=1.0)
+        for i, part in self._robot_mats.items():
+            c = rgba[i, :3]
+            if paint[part] is not None and (np.ptp(c) > 0.3 or c.mean() > 0.45):
+                m.mat_rgba[i, :3] = np.asarray(paint[part]) * (c.max() / top)
+            if dr["robot_finish"] != "original":
+                m.mat_specular[i], m.mat_shininess[i], m.mat_reflectance[i] = self._FINISH[dr["robot_finish"]]
+        for g, part in self._robot_flat.items():
+            c = geom_rgba[g, :3]
+            if paint[part] is not None and (np.ptp(c) > 0.3 or c.mean() > 0.45):
+                m.geom_rgba[g, :3] = np.asarray(paint[part]) * (c.max() / top)
+
+    def _gripper_bodies(self) -> np.ndarray:
+        m = self.scene.sim.model._model
+        root = self.scene.sim.model.body_name2id(self._robosuite_robot.gripper["right"].root_body)
+        return np.array([b for b in range(m.nbody) if self._is_descendant(m, b, root)], int)
 
     def _left_park_pose(self):
         d = self.scene.sim.data
@@ -381,12 +558,28 @@ class FinoTaskEnv(gym.Env):
             m, d = self.scene.sim.model._model, self.scene.sim.data._data
             h, w = self.recorder.frame_shape
             crop = None if self.sensors.size == 640 else CROP_BOX
-            self._camera = RGBDCamera(m, d, "head", h, w, crop=crop, noise=self.sensors.depth_noise)
+            self._camera = RGBDCamera(m, d, "head", h, w, crop=crop, noise=self.sensors.depth_noise,
+                                      shadows=self.domain.any_shadows)
             if self.sensors.arm_camera:
                 self._arm_camera = RGBDCamera(m, d, self._arm_camera_name(), h, w, noise=False)
+        dr = self.domain_draws
         if self._camera is not None:
-            from fino_sim.sensors.camera import jitter_camera
-            self.randomization["camera_jitter"] = jitter_camera(self.scene.sim.model._model, "head", rng)
+            from fino_sim.sensors.camera import DepthNoise, RGBEffects, jitter_camera
+            self.randomization["camera_jitter"] = jitter_camera(
+                self.scene.sim.model._model, "head", rng, pos_sigma_m=dr["camera_pos_sigma_m"],
+                rot_sigma_deg=dr["camera_rot_sigma_deg"])
+            cam = self._camera
+            cam.set_fov_scale(dr["camera_fov_scale"])
+            cam.depth_noise = DepthNoise(disparity_sigma_px=dr["depth_sigma_px"], dropout_prob=dr["depth_dropout"])
+            if cam.shadows:
+                m = self.scene.sim.model._model
+                m.light_castshadow[:] = 0
+                m.light_castshadow[0] = int(dr["shadows"])     # the arena's light: one shadow pass
+                cam.set_shadows(dr["shadows"])
+            wb_r, wb_b = dr["white_balance_rb"]
+            self._rgb_effects = RGBEffects(dr["exposure_ev"], wb_r, wb_b, dr["rgb_shot_noise"], dr["rgb_read_noise"],
+                                           dr["rgb_blur_px"])
+            self._rgb_rng = np.random.default_rng(dr["seeds"]["rgb_noise"])
 
     def _arm_camera_name(self) -> str:
         m = self.scene.sim.model
@@ -407,6 +600,8 @@ class FinoTaskEnv(gym.Env):
         if self._camera is None:
             return
         rgb, depth = self._camera.render(self._obs_rng if self.sensors.depth_noise else None)
+        if not self._rgb_effects.identity:
+            rgb = self._rgb_effects.apply(rgb, self._rgb_rng)
         rec.rgb.append(rgb)
         rec.depth.append(depth)
         if self._arm_camera is not None:
@@ -431,12 +626,20 @@ class FinoTaskEnv(gym.Env):
         self.scene.substep_hook = lambda: robot_contacts.record(scene.sim.data)
         if not self.use_audio:
             return
-        from fino_sim.sensors.audio import AudioStream, RobotSoundLog
+        from fino_sim.sensors.audio import AudioConfig, AudioStream, RobotSoundLog, add_domain_background
         from fino_sim.sensors.contacts import ContactLogger
 
         if not hasattr(self, "_materials"):
             self._materials = self._body_materials()
-        self._audio_stream = AudioStream(np.random.default_rng(int(rng.integers(2**63))))
+        d = self.domain
+        config = AudioConfig(gain_db_range=d.mic_gain_db, rt60_range_s=d.rt60_s, drr_db_range=d.drr_db,
+                             mic_distance_range_m=d.mic_distance_m, room_noise_dbfs_range=d.room_noise_dbfs,
+                             fan_noise_dbfs_range=d.fan_noise_dbfs, hum_dbfs_range=d.hum_dbfs,
+                             self_noise_dbfs_range=d.self_noise_dbfs)
+        self._audio_stream = AudioStream(np.random.default_rng(int(rng.integers(2**63))), config)
+        self.randomization["domain"]["acoustic_background"] = add_domain_background(
+            self._audio_stream, self.domain_draws, d.background_dir,
+            np.random.default_rng(self.domain_draws["seeds"]["acoustic_background"]))
         self._audio_last = np.zeros(self._audio_block, np.float32)
         self._contacts = ContactLogger(self.scene.sim.model, self._materials, rng=rng)
         self._contacts.prime(self.scene.sim.data)

@@ -165,6 +165,42 @@ def marker(name, half_xy, pos, rgba=(0.1, 0.6, 0.9, 1.0)) -> ET.Element:
     return body
 
 
+#: (x, y) of the lights a domain can add above the table, beside the arena's own light at (1, 1): one from the
+#: robot's left, one from in front.
+EXTRA_LIGHT_XY = ((0.6, -1.0), (1.2, -0.2))
+#: Texture families compiled into the model when a domain can draw textures (``fino_sim.domains``):
+#: MuJoCo's built-in procedural textures and the bundled image textures, all light, since the renderer
+#: multiplies a texture by the geom's colour. ``texrepeat`` is per metre (``texuniform``): a checker square
+#: and a cloth weave cell are 2.5 cm and 1.6 mm on the objects.
+TEXTURE_FILES = ("wood", "cloth", "print")
+
+
+def texture_dir():
+    from pathlib import Path
+
+    import fino_sim.assets
+
+    return Path(fino_sim.assets.__file__).resolve().parent / "textures"
+
+
+def add_textures(asset: ET.Element) -> None:
+    """Add ``fino_tex_<family>`` textures and ``fino_mat_<family>`` materials for every family but ``none``."""
+    builtin = {
+        "checker": dict(builtin="checker", rgb1="1 1 1", rgb2="0.72 0.72 0.72", width="64", height="64"),
+        "gradient": dict(builtin="gradient", rgb1="1 1 1", rgb2="0.55 0.55 0.55", width="64", height="64"),
+        "noise": dict(builtin="flat", rgb1="0.93 0.93 0.93", rgb2="0.93 0.93 0.93", mark="random",
+                      random="0.25", markrgb="0.6 0.6 0.6", width="64", height="64"),
+    }
+    repeat = {"checker": 20, "gradient": 4, "noise": 8, "wood": 6, "cloth": 10, "print": 12}
+    for name, attrs in builtin.items():
+        ET.SubElement(asset, "texture", name=f"fino_tex_{name}", type="2d", **attrs)
+    for name in TEXTURE_FILES:
+        ET.SubElement(asset, "texture", name=f"fino_tex_{name}", type="2d", file=str(texture_dir() / f"{name}.png"))
+    for name, r in repeat.items():
+        ET.SubElement(asset, "material", name=f"fino_mat_{name}", texture=f"fino_tex_{name}",
+                      texrepeat=f"{r} {r}", texuniform="true", specular="0.2", shininess="0.2")
+
+
 def abs_controller(robot: str) -> dict:
     """Absolute world-frame OSC_POSE on every arm: action per arm = [x, y, z, rotation vector]."""
     cfg = load_composite_controller_config(robot=robot)
@@ -185,7 +221,9 @@ class FinoScene(ManipulationEnv):
 
     def __init__(self, robot: str, bodies: list[BodySpec], markers: list[ET.Element], head_camera, arm_camera=False,
                  control_freq: int = 20, solver: str | None = None, table_rgba=(0.92, 0.92, 0.9, 1.0),
-                 mesh_fraction: float | None = None):
+                 mesh_fraction: float | None = None, textures: bool = False, extra_lights: int = 0):
+        self._textures = textures
+        self._extra_lights = int(extra_lights)
         self._bodies = bodies
         self._mesh_fraction = mesh_fraction
         self._markers = markers
@@ -218,6 +256,14 @@ class FinoScene(ManipulationEnv):
             self.model.worldbody.append(b.to_xml())
         for m in self._markers:
             self.model.worldbody.append(m)
+        if self._textures:
+            add_textures(self.model.asset)
+        for k in range(self._extra_lights):
+            # off until a domain switches them on (model.light_active); pose and colour are set per episode
+            x, y = EXTRA_LIGHT_XY[k % len(EXTRA_LIGHT_XY)]
+            ET.SubElement(self.model.worldbody, "light", name=f"fino_light{k + 1}", pos=f"{x} {y} 1.6",
+                          dir=f"{-x / 4:.3f} {-y / 4:.3f} -1", directional="true", diffuse="0.35 0.35 0.35",
+                          specular="0.2 0.2 0.2", castshadow="false", active="false")
         opt = self.model.root.find("option")
         if opt is None:
             opt = ET.SubElement(self.model.root, "option")

@@ -45,6 +45,7 @@ def cmd_validate(args) -> int:
       fino-sim validate --task place,pour --seeds 5 --robot Panda --severities 1.0 --workers 2
       fino-sim validate --task pour --seeds 50 --severities 1.0 --log pour50.jsonl   # re-run to resume
       fino-sim validate --task all --seeds 50 --backend ray --address auto   # on the Ray cluster of this node
+      fino-sim validate --task all --seeds 20 --robot Baxter --domain shifted --log shifted20.jsonl
     """
     import time
 
@@ -59,11 +60,13 @@ def cmd_validate(args) -> int:
         t0 = time.perf_counter()
         rows = validate(args.task, args.seeds, robot=args.robot, severities=args.severities,
                         workers=workers, progress=not args.no_progress, log=args.log,
-                        **({} if backend is None else {"backend": backend}))
+                        **({} if backend is None else {"backend": backend}),
+                        **({} if args.domain is None else {"domain": args.domain}))
         wall = time.perf_counter() - t0
     print(format_table(rows))
     episodes = sum(r["n"] for r in rows)
-    print(f"\n{episodes} episodes, robot {args.robot}, {workers} worker(s), {wall:.1f} s wall; "
+    print(f"\n{episodes} episodes, robot {args.robot}, domain {args.domain or 'failure'}, {workers} worker(s), "
+          f"{wall:.1f} s wall; "
           f"s/episode excludes building the envs ({sum(r['build_s'] for r in rows):.1f} s in all)"
           + (f"; episodes already in {args.log} were reused, not re-run" if args.log else ""))
     print("\n".join(["", *contact_report(rows)]))
@@ -87,13 +90,15 @@ def cmd_generate(args) -> int:
       fino-sim generate --task all --n 2 --robot Panda --out data/sim
       fino-sim generate --task pour --n 500 --out data/sim --failure-rate 0.6 --modes spill,drop --workers 2
       fino-sim generate --task all --n 10000 --out /shared/sim --backend ray --address HEAD_IP:6379   # Ray cluster
+      fino-sim generate --task all --n 200 --domain randomized --audio-background recordings/ --out data/pretrain
     """
     from .data import generate as gen
 
     config = gen.GenerateConfig(
         tasks=args.task, n=args.n, out=args.out, failure_rate=args.failure_rate, modes=args.modes,
         severity=args.severity, seed=args.seed, workers=args.workers, robot=args.robot, size=args.size,
-        fps=args.fps, arm_camera=args.arm_camera, twins=args.twins)
+        fps=args.fps, arm_camera=args.arm_camera, twins=args.twins, domain=args.domain,
+        audio_background=args.audio_background)
     _check_folder_path(args.out, "--out")
     backend = _ray_backend(args)
     try:
@@ -195,6 +200,14 @@ def cmd_finetune(args) -> int:
       fino-sim finetune --checkpoint runs/sim/best.pt --data FAILURE --renormalize --out runs/real_renorm
     """
     return _run_training(args, checkpoint=args.checkpoint, freeze=args.freeze, renormalize=args.renormalize)
+
+
+def _add_domain_option(p: argparse.ArgumentParser) -> None:
+    from .domains import PRESETS
+
+    p.add_argument("--domain", default=None, metavar="NAME|FILE",
+                   help=f"what the randomized quantities are drawn from: a preset ({', '.join(PRESETS)}) or a "
+                        ".toml/.json file that starts from one (docs/domains.md); default: failure")
 
 
 def _add_training_options(p: argparse.ArgumentParser, tasks_help: str) -> None:
@@ -355,6 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default=None, help="JSON-lines file of per-episode outcomes, appended as they finish; "
                                                "episodes already in it are not run again (resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_domain_option(p)
     _add_backend_options(p)
 
     d = _generate_defaults()
@@ -377,6 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--twins", action="store_true",
                    help="also write each injected episode's same-seed twin without injection")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_domain_option(p)
+    p.add_argument("--audio-background", default=None, metavar="DIR",
+                   help="folder of WAV recordings mixed in as acoustic background (resampled to 16 kHz, looped; "
+                        "file and level in each episode's meta); sets the domain's background_dir")
     _add_backend_options(p)
 
     p = _add_verb(sub, "show", cmd_show, "write a GIF + audio plot of one bag, or a contact sheet")

@@ -15,7 +15,7 @@ from .failures import FailureSpec
 _ENV_CACHE: "OrderedDict[tuple, object]" = OrderedDict()
 #: The most envs ``make_env`` keeps (None: no limit); see :func:`env_cache_limit`.
 _CACHE_LIMIT: list[Optional[int]] = [None]
-_OPTIONS = ("robot", "size", "fps", "render", "depth_noise", "arm_camera", "audio", "mesh_fraction")
+_OPTIONS = ("robot", "size", "fps", "render", "depth_noise", "arm_camera", "audio", "mesh_fraction", "domain")
 
 
 def make_env(task: str, **options):
@@ -31,6 +31,14 @@ def make_env(task: str, **options):
         raise ValueError(f"unknown option(s) {sorted(unknown)}; valid options: {', '.join(_OPTIONS)}")
     if "robot" in options:
         check_choice("robot", options["robot"], ROBOTS)
+    if "domain" in options:
+        # resolved first, so that a preset's name, its file and its Domain share one env; the default
+        # (failure) is the env built without the option
+        from .domains import FAILURE, load_domain
+
+        options = dict(options, domain=load_domain(options["domain"]))
+        if options["domain"] == FAILURE:
+            del options["domain"]
     opts = tuple(sorted(options.items()))
     key = (task, opts)
     env = _ENV_CACHE.get(key)
@@ -111,7 +119,9 @@ def run_episode(task: str, seed: int, failure: FailureSpec | None = None, **opti
     ``failure`` is a :class:`FailureSpec` or None; options: ``robot`` ("Baxter" | "Panda"),
     ``size`` (224 = FAILURE crop, 640 = full 640x480 frame, or a small size for tests), ``fps``,
     ``render`` (False = physics only), ``depth_noise``, ``arm_camera``, ``audio``, ``mesh_fraction``
-    (share of faces kept by the visual meshes when rendering; 1.0 = full meshes).
+    (share of faces kept by the visual meshes when rendering; 1.0 = full meshes), ``domain`` (what the
+    episode's randomized quantities are drawn from: a preset name, a .toml/.json file or a
+    :class:`fino_sim.domains.Domain`; default ``"failure"``, see ``docs/domains.md``).
     """
     check_task(task)
     if failure is not None:
@@ -141,6 +151,7 @@ def episode_from_env(env, task, seed, failure, info) -> Episode:
                 "render": env.sensors.render, "depth_noise": env.sensors.depth_noise,
                 "mesh_fraction": env.sensors.mesh_fraction,
                 "arm_camera": env.sensors.arm_camera, "audio": env.use_audio, "control_freq": int(round(1 / env.dt)),
+                "domain": env.domain.name,
                 "goal": info.get("goal", {}), "stages": [list(s) for s in rec.stages]},
         injection=None if env.injection is None else dict(env.injection),
         randomization=env.randomization, duration=env.time, robot_contacts=env.robot_contact_entries(),

@@ -110,12 +110,32 @@ def _check_int(name: str, value, minimum: int = 1) -> int:
 
 
 # ----------------------------------------------------------------------------- jobs (run in workers)
-def _options(robot: str) -> dict:
-    return {"robot": robot, "render": False, "audio": False}
+def _options(robot: str, domain: Optional[dict] = None) -> dict:
+    opts = {"robot": robot, "render": False, "audio": False}
+    if domain is not None:
+        from .domains import Domain
+
+        opts["domain"] = Domain.from_dict(domain, source=f"domain {domain['name']!r}")
+    return opts
+
+
+def domain_key(domain) -> str:
+    """How a validation record names its domain: the preset's name, or for any other domain its name and
+    the first 8 hex digits of the sha256 of its fields (two user files of one name stay apart in a log)."""
+    import hashlib
+    import json
+
+    from .domains import PRESETS, load_domain
+
+    d = load_domain(domain)
+    if d.name in PRESETS and PRESETS[d.name] == d:
+        return d.name
+    return f"{d.name}-{hashlib.sha256(json.dumps(d.to_dict(), sort_keys=True).encode()).hexdigest()[:8]}"
 
 
 def run_job(job: tuple) -> dict:
-    """One validation episode: ``(task, mode or None, severity or None, seed, robot)`` -> outcome record.
+    """One validation episode: ``(task, mode or None, severity or None, seed, robot[, domain key, domain
+    fields])`` -> outcome record (without a domain: the ``failure`` preset).
 
     The process keeps at most :data:`ENVS_PER_WORKER` envs, and hands the episode's freed memory back to
     the OS after it.
@@ -132,14 +152,15 @@ def _run_episode(job: tuple) -> dict:
     from .failures import FailureSpec
     from .rollout import make_env, run_episode
 
-    task, mode, severity, seed, robot = job
+    task, mode, severity, seed, robot = job[:5]
+    dkey, domain = (job[5], job[6]) if len(job) > 5 else ("failure", None)
     t0 = time.perf_counter()
-    make_env(task, **_options(robot))     # cached per process: only the first job of a task pays
+    make_env(task, **_options(robot, domain))     # cached per process: only the first job of a task pays
     t1 = time.perf_counter()
     failure = None if mode is None else FailureSpec(mode, severity)
-    ep = run_episode(task, seed, failure=failure, **_options(robot))
+    ep = run_episode(task, seed, failure=failure, **_options(robot, domain))
     t2 = time.perf_counter()
-    return {"task": task, "mode": mode, "severity": severity, "seed": seed, "robot": robot,
+    return {"task": task, "mode": mode, "severity": severity, "seed": seed, "robot": robot, "domain": dkey,
             "label": ep.label, "failure_types": list(ep.failure_types), "onset": ep.onset,
             "near_miss": bool(ep.near_miss), "invalid": bool(ep.invalid), "invalid_reason": ep.invalid_reason,
             "robot_contacts": robot_contact_violations(task, ep.robot_contacts),
@@ -147,7 +168,7 @@ def _run_episode(job: tuple) -> dict:
 
 
 def plan_jobs(tasks: Iterable[str], seeds: int, robot: str, severities: Sequence[float],
-              workers: int = 1) -> list[tuple]:
+              workers: int = 1, domain=None) -> list[tuple]:
     """Every episode of a validation run, in blocks of ``SEEDS_PER_WORKER * workers`` consecutive seeds of
     one task, the tasks in turn (one block of each, then the next block of each); within a block seed by
     seed, each seed with every condition of the task.
@@ -159,7 +180,13 @@ def plan_jobs(tasks: Iterable[str], seeds: int, robot: str, severities: Sequence
     workers = _check_int("workers", workers)
     conditions = {task: [(None, None)] + [(m, s) for m in MODES[task] for s in severities] for task in tasks}
     block = SEEDS_PER_WORKER * workers
-    return [(task, mode, sev, seed, robot)
+    extra = ()
+    if domain is not None:
+        from .domains import FAILURE, load_domain
+
+        d = load_domain(domain)
+        extra = () if d == FAILURE else (domain_key(d), d.to_dict())
+    return [(task, mode, sev, seed, robot, *extra)
             for start in range(0, seeds, block) for task in tasks
             for seed in range(start, min(start + block, seeds)) for mode, sev in conditions[task]]
 
@@ -168,10 +195,12 @@ _KEY = ("task", "mode", "severity", "seed", "robot")
 
 
 def job_key(job_or_record) -> tuple:
-    """``(task, mode, severity, seed, robot)`` of a job tuple or an outcome record."""
+    """``(task, mode, severity, seed, robot, domain key)`` of a job tuple or an outcome record (records and
+    jobs without a domain are the ``failure`` preset's)."""
     if isinstance(job_or_record, dict):
-        return tuple(job_or_record[k] for k in _KEY)
-    return tuple(job_or_record)
+        return tuple(job_or_record[k] for k in _KEY) + (job_or_record.get("domain", "failure"),)
+    job = tuple(job_or_record)
+    return job[:5] + (job[5] if len(job) > 5 else "failure",)
 
 
 #: Fields every outcome record of a ``--log`` file has.
@@ -245,8 +274,11 @@ def summarize(task: str, mode: Optional[str], severity: Optional[float], results
 
 def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = DEFAULT_ROBOT,
              severities: Union[str, Sequence[float]] = (1.0, 0.5), workers: int = 1, progress: bool = True,
-             log: Optional[str] = None, backend: Optional[Backend] = None) -> list[dict]:
+             log: Optional[str] = None, backend: Optional[Backend] = None, domain=None) -> list[dict]:
     """Run the validation episodes and return one row per (task, mode or "none", severity).
+
+    ``domain``: what the episodes are drawn from (a preset name, a .toml/.json file or a Domain; default
+    ``failure``); a ``log`` keeps each domain's records apart.
 
     ``tasks``: "all", a comma list or a sequence; ``seeds``: episodes per row (seeds 0..seeds-1);
     ``workers`` > 1 runs a 'spawn' process pool, each process building its own envs; ``log``: a JSON-lines
@@ -260,7 +292,8 @@ def validate(tasks: Union[str, Sequence[str]], seeds: int, robot: str = DEFAULT_
     workers = _check_int("workers", workers)
     if backend is None:
         backend = LocalBackend(workers, initializer=quiet_robosuite_logs)
-    results = _run_all(plan_jobs(tasks, seeds, robot, severities, workers), backend, progress, log)
+    jobs = plan_jobs(tasks, seeds, robot, severities, workers, **({} if domain is None else {"domain": domain}))
+    results = _run_all(jobs, backend, progress, log)
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         groups.setdefault((r["task"], r["mode"], r["severity"]), []).append(r)

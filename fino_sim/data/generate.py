@@ -22,7 +22,7 @@ import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Optional, Sequence, Union
+from typing import Any, Callable, Optional, Sequence, Union
 
 import numpy as np
 
@@ -34,7 +34,7 @@ from . import layout, writer
 LOCK_FILE = ".generate.lock"
 #: Fields of GenerateConfig that change what is written; a resume must match them exactly.
 CONTENT_FIELDS = ("tasks", "n", "failure_rate", "modes", "severity", "seed", "robot", "size", "fps", "arm_camera",
-                  "twins")
+                  "twins", "domain")
 _TASK_INDEX = {t: i for i, t in enumerate(TASKS)}
 #: Built envs a worker keeps (the least recently used is dropped when it builds another).
 ENVS_PER_WORKER = 1
@@ -86,6 +86,11 @@ class GenerateConfig:
     arm_camera: bool = False
     twins: bool = False
     max_retries: int = 10                                  # invalid episodes retried with derived seeds
+    #: what the episodes are drawn from: a preset name, a .toml/.json file, a Domain or its fields (dict);
+    #: resolved here to its fields (what dataset.json records); None: the ``failure`` preset
+    domain: Any = None
+    #: a folder of WAV files mixed in as acoustic background (sets the domain's ``background_dir``)
+    audio_background: Optional[str] = None
 
     def __post_init__(self):
         self.tasks = self._parse_tasks(self.tasks)
@@ -112,6 +117,13 @@ class GenerateConfig:
         self.max_retries = int(self.max_retries)
         self.modes = self._parse_modes(self.modes)
         self.out = str(self.out)
+        from ..domains import load_domain
+
+        domain = load_domain(self.domain)
+        if self.audio_background is not None:
+            domain = domain.replace(source="--audio-background", background_dir=str(self.audio_background))
+            self.audio_background = domain.background_dir
+        self.domain = domain.to_dict()
 
     @staticmethod
     def _parse_tasks(value) -> list[str]:
@@ -264,7 +276,9 @@ def _lock(root: Path):
 
 
 def _check_existing(root: Path, config: GenerateConfig) -> dict:
-    """Refuse to resume into a dataset made with a different content config; return its dataset.json (or {})."""
+    """Refuse to resume into a dataset made with a different content config; return its dataset.json (or {}).
+
+    A dataset.json written before domains existed has no ``domain``: it was made with the ``failure`` preset."""
     info = writer.read_dataset_info(root)
     if info is None:
         if (root / layout.RGB_DIR).exists() or (root / layout.META_DIR).exists():
@@ -274,9 +288,19 @@ def _check_existing(root: Path, config: GenerateConfig) -> dict:
     if info.get("schema_version") != layout.SCHEMA_VERSION:
         raise ValueError(f"{root / layout.DATASET_FILE}: schema version {info.get('schema_version')!r}, "
                          f"this generator writes {layout.SCHEMA_VERSION}")
-    old = info.get("config") or {}
+    old = dict(info.get("config") or {})
+    if "domain" not in old:
+        from ..domains import FAILURE
+
+        old["domain"] = FAILURE.to_dict()
     new = config.content_dict()
-    diff = [f"{k} (existing {old.get(k)!r}, requested {new[k]!r})" for k in CONTENT_FIELDS if old.get(k) != new[k]]
+    diff = [f"{k} (existing {old.get(k)!r}, requested {new[k]!r})" for k in CONTENT_FIELDS
+            if old.get(k) != new[k] and k != "domain"]
+    if old["domain"] != new["domain"]:
+        fields_differ = sorted(k for k in set(old["domain"]) | set(new["domain"])
+                               if old["domain"].get(k) != new["domain"].get(k))
+        diff.append(f"domain (existing {old['domain'].get('name')!r}, requested {new['domain'].get('name')!r}; "
+                    f"fields {', '.join(fields_differ)})")
     if diff:
         raise ValueError(f"{root} was generated with a different config, so resuming would mix datasets; "
                          f"fields that differ: {'; '.join(diff)}. Re-run with the original options "
@@ -384,6 +408,11 @@ def _generate_locked(config, root, episode_fn, progress, t0, backend: Backend) -
 
     kwargs = {"robot": config.robot, "size": config.size, "fps": config.fps, "render": True,
               "arm_camera": config.arm_camera}
+    from ..domains import FAILURE, Domain
+
+    domain = Domain.from_dict(config.domain, source=f"{root / layout.DATASET_FILE} domain")
+    if domain != FAILURE:     # the default episode_fn's default; a custom episode_fn sees no new option
+        kwargs["domain"] = domain
     job_fn = functools.partial(run_job, root=str(root), episode_fn=episode_fn, episode_kwargs=kwargs,
                                max_retries=config.max_retries)
     try:

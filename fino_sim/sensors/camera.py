@@ -286,7 +286,8 @@ class RGBDCamera:
                  height: int, width: int, *, crop=None, noise: bool = True,
                  intrinsics: Intrinsics = XTION, depth_noise: DepthNoise | None = None,
                  depth_range_m: tuple[float, float] | None = (0.5, 3.5),
-                 geomgroup=VISUAL_GEOMGROUP, fast: bool = True, max_geom: int | None = None):
+                 geomgroup=VISUAL_GEOMGROUP, fast: bool = True, max_geom: int | None = None,
+                 shadows: bool = False):
         if int(height) < 1 or int(width) < 1:
             raise ValueError(f"camera height/width must be >= 1, got {height}x{width}")
         if depth_range_m is not None and not 0 <= depth_range_m[0] < depth_range_m[1]:
@@ -304,9 +305,13 @@ class RGBDCamera:
         self.fast = fast
         self.camera = camera
         self._max_geom = max_geom
-        self._tangents = _window_tangents(self.window, intrinsics)
+        #: with ``shadows`` the context gets a shadow map (:data:`SHADOW_MAP_SIZE`) and :meth:`set_shadows`
+        #: switches shadows per episode; without, shadows cannot be drawn (``make_fast``)
+        self.shadows = bool(shadows)
+        self._tangents0 = self._tangents = _window_tangents(self.window, intrinsics)
         # Focal length in pixels of the rendered image (window scaled to width).
-        self.f_image = intrinsics.fx * self.width / (self.window[2] - self.window[0])
+        self.f_image0 = self.f_image = intrinsics.fx * self.width / (self.window[2] - self.window[0])
+        self.fov_scale = 1.0
 
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[:] = self.geomgroup
@@ -325,6 +330,8 @@ class RGBDCamera:
         self._cid = _camera_id(model, self.camera)
         if self.fast:
             make_fast(model)
+        if self.shadows:
+            model.vis.quality.shadowsize = SHADOW_MAP_SIZE
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         self._gl.make_current()
@@ -342,6 +349,23 @@ class RGBDCamera:
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._cam.fixedcamid = self._cid
         self.model, self.data = model, data
+
+    def set_shadows(self, on: bool) -> None:
+        """Shadows on or off for the next renders (the lights that cast them are the model's
+        ``light_castshadow``); only a camera built with ``shadows=True`` has a shadow map."""
+        if on and not self.shadows:
+            raise ValueError("this camera was built without a shadow map (shadows=False)")
+        self._scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(bool(on))
+
+    def set_fov_scale(self, k: float) -> None:
+        """Scale the field of view: the window's tangents times ``k`` (k > 1 sees more), the image's focal
+        length divided by it; the depth noise's disparity keeps the sensor's own focal length. 1.0 is the
+        camera as built."""
+        if not 0 < k < 10:
+            raise ValueError(f"fov scale must be in (0, 10), got {k!r}")
+        self.fov_scale = float(k)
+        self._tangents = self._tangents0 if k == 1.0 else tuple(t * k for t in self._tangents0)
+        self.f_image = self.f_image0 if k == 1.0 else self.f_image0 / k
 
     def rebind(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Point the camera at another model/data (e.g. after a robosuite hard reset), reusing the
@@ -452,6 +476,11 @@ def _track(camera: RGBDCamera) -> None:
         _ATEXIT_REGISTERED = True
 
 
+#: Shadow map side (texels) of a camera built with ``shadows=True``: at 224x224 a 1024 map draws the
+#: table's shadows without visible aliasing; each shadow-casting light adds one depth pass of this size.
+SHADOW_MAP_SIZE = 1024
+
+
 def make_fast(model: mujoco.MjModel) -> mujoco.MjModel:
     """Model-level cheap render settings; apply before a render context is made (RGBDCamera does,
     with ``fast=True``). MSAA off, no shadow map, no shadow-casting lights; offscreen buffer at
@@ -521,3 +550,42 @@ def _nominal_pose(model: mujoco.MjModel, cid: int) -> dict[str, np.ndarray]:
         entry["applied_pos"], entry["applied_quat"] = entry["pos"], entry["quat"]
         _NOMINAL[key] = entry
     return entry
+
+
+# -- RGB sensor effects ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RGBEffects:
+    """Per-episode colour and noise of the RGB sensor, applied to each rendered uint8 frame in this order:
+    exposure (``2**exposure_ev``) and white balance (red and blue gains ``wb_r``, ``wb_b``) on linear
+    intensity, then shot noise (Gaussian with variance ``shot * I``, I in [0, 1]: photon noise of a sensor
+    whose full well ``1/shot`` electrons is reached at 255), read noise (std ``read`` in 8-bit levels), and
+    a Gaussian blur of std ``blur_px`` image pixels (defocus); rounded back to uint8. Randomness from the
+    rng given to :meth:`apply` (one field of normals per frame)."""
+
+    exposure_ev: float = 0.0
+    wb_r: float = 1.0
+    wb_b: float = 1.0
+    shot: float = 0.0
+    read: float = 0.0
+    blur_px: float = 0.0
+
+    @property
+    def identity(self) -> bool:
+        return (self.exposure_ev == 0.0 and self.wb_r == 1.0 and self.wb_b == 1.0 and self.shot == 0.0
+                and self.read == 0.0 and self.blur_px == 0.0)
+
+    def apply(self, rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if self.identity:
+            return rgb
+        x = rgb.astype(np.float32) * np.float32(1 / 255)
+        gain = np.float32(2.0 ** self.exposure_ev) * np.array([self.wb_r, 1.0, self.wb_b], np.float32)
+        x *= gain
+        np.clip(x, 0.0, 1.0, out=x)
+        if self.shot > 0 or self.read > 0:
+            sigma = np.sqrt(np.float32(self.shot) * x + np.float32((self.read / 255) ** 2))
+            x += sigma * rng.standard_normal(x.shape, dtype=np.float32)
+        if self.blur_px > 0:
+            from scipy.ndimage import gaussian_filter
+
+            x = gaussian_filter(x, sigma=(self.blur_px, self.blur_px, 0), mode="nearest")
+        return (np.clip(x, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
