@@ -8,6 +8,10 @@ a change and diff the outputs::
     python bench/episode_digest.py > after.txt       # on the new one
     diff before.txt after.txt                        # no output: identical episodes
 
+``--domain NAME`` digests the episodes of another domain (a preset or a .toml/.json file; without it, the
+env's default, the ``failure`` preset), e.g. to check that a change leaves ``randomized`` episodes as they
+were too.
+
 Every fino_sim module is imported before the first episode runs, so editing files while it runs does not
 mix two versions of the code in one output.
 """
@@ -48,6 +52,7 @@ def main(argv=None) -> None:
     parser.add_argument("--tasks", nargs="+", default=["push", "place", "pour", "put_in", "put_on"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--size", type=int, default=64)
+    parser.add_argument("--domain", default=None, help="domain of the episodes (default: the env's default)")
     args = parser.parse_args(argv)
     _import_all()
     from fino_sim import FailureSpec, run_episode
@@ -56,7 +61,8 @@ def main(argv=None) -> None:
     for robot in args.robots:
         for task in args.tasks:
             spec = FailureSpec(next(iter(MODES[task])), severity=1.0)
-            ep = run_episode(task, seed=args.seed, failure=spec, robot=robot, size=args.size)
+            extra = {} if args.domain is None else {"domain": args.domain}
+            ep = run_episode(task, seed=args.seed, failure=spec, robot=robot, size=args.size, **extra)
             print(f"{robot:6s} {task:6s} {spec.mode:11s} label={ep.label} types={'+'.join(ep.failure_types) or '-'} "
                   f"rgb={_sha(ep.rgb)} depth={_sha(ep.depth)} audio={_sha(ep.audio)} "
                   f"proprio={_sha(ep.proprio)} events={_events_sha(ep.events)}", flush=True)

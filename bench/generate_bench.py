@@ -370,6 +370,9 @@ def measure_episode(robot: str, task: str, seed: int, out: Path, limit: bool, na
            "frames": len(ep.timestamps),
            "label": ep.label, "invalid": ep.invalid, "episode_s": wall - bench, "bench_overhead_s": bench,
            **{f"{c}_s": v for c, v in parts.items()}}
+    audio = (ep.randomization or {}).get("audio", {})
+    row.update(audio_clipped_samples=audio.get("clipped_samples"), audio_over_budget=audio.get("over_budget"),
+               audio_peak_dbfs=audio.get("peak_dbfs"))
     n_sub = int(round(env.dt / env.scene.model_timestep))
     row["substeps"] = len(RECORDER.phys)
     row["substeps_expected"] = steps * n_sub
