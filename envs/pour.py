@@ -19,14 +19,22 @@ LIP = np.array([0.0, -SRC_R, SRC_H / 2])                  # the rim point the be
 #: Centre of the pour layout relative to the workspace, per grip style.
 POUR_CENTRE = {"top": np.array([0.0, -0.04]), "side": np.array([0.08, 0.0])}
 #: How each robot grips the source cup: "top" (a tab, from above; the cup tilted about its lip) or
-#: "side" (a lug, gripper level; the wrist turns the cup). Baxter's wrist cannot tilt a cup held from
-#: above past ~80 deg at any pour direction over this table (inverse-kinematics search), but rolls
-#: a level gripper through 130 deg in both directions.
+#: "side" (a lug, gripper pointing forward, 15 deg down; the wrist turns the cup). Baxter's wrist
+#: cannot tilt a cup held from above past ~80 deg at any pour direction over this table
+#: (inverse-kinematics search), but rolls a near-level gripper through 130 deg in both directions.
 GRIP_STYLE = {"Panda": "top", "Baxter": "side"}
 #: Side grip: the grip point in the cup frame (3 cm in from the lug's end; the grip site is at the fingertips).
 GRIP_SIDE = np.array([-(SRC_R + 0.025), 0.0, LUG_Z])
-#: Side grip: gripper level, pointing +x (away from the robot), fingers closing along y.
-R_SIDE = Rotation.from_matrix(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+#: Side grip: how far the gripper points down from level (about world y). Level, Baxter's wrist
+#: (a 6 cm radius cylinder 14-30 cm behind the fingertips) and lower forearm (34 cm behind) hang 1 cm
+#: into the table at the lug's height; pitched by 15 deg the wrist's lowest edge clears it by ~3 cm and
+#: the forearm by ~9 cm (``runs/audio_budget/pour_clearance.py`` measures the clearance per stage).
+SIDE_PITCH_DEG = 15.0
+#: Side grip: pointing +x (away from the robot) and ``SIDE_PITCH_DEG`` down, fingers closing along y.
+R_SIDE = Rotation.from_rotvec([0.0, np.deg2rad(SIDE_PITCH_DEG), 0.0]) * Rotation.from_matrix(
+    np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+#: Side grip: the gripper's approach axis (its z), the axis the wrist turns the cup about.
+APP_SIDE = R_SIDE.apply([0.0, 0.0, 1.0])
 PARK = np.array([1.5, 1.5, 0.0])                            # unused beads float here, without contacts
 #: Collision bit of the cup wall segments that skip the table (bits 1, 2 and 4 are robosuite's and the scene's).
 WALL_BIT = 8
@@ -99,7 +107,7 @@ class PourEnv(FinoTaskEnv):
     (chickpea-like, 8–10 mm). The robot grips the tab, lifts the cup beside a wider red target
     cup, tilts it (about 120–135°) so the beads run into the target, untilts it and puts it back.
     Panda grips a tab rising above the rim from above and tilts the cup about its lip; Baxter
-    grips a lug on the cup's side with the gripper level and turns the cup with its wrist roll
+    grips a lug on the cup's side with the gripper pointing forward (15° down) and turns the cup with its wrist roll
     (``GRIP_STYLE``).
 
     **Randomization (per seed).** Number of beads (30–64), bead size (8–10 mm) and mass,
@@ -220,7 +228,7 @@ class PourEnv(FinoTaskEnv):
         return GRIP_STYLE[self.robot]
 
     def _home_pose(self):
-        if self.style == "side":  # level gripper, behind and above the source cup
+        if self.style == "side":  # the side grip's orientation, behind and above the source cup
             return np.r_[WORKSPACE + POUR_CENTRE["side"] + [-0.12, 0.0], TABLE_TOP_Z + 0.15], R_SIDE
         return super()._home_pose()
 
@@ -273,7 +281,7 @@ class PourEnv(FinoTaskEnv):
             "target_rim": TABLE_TOP_Z + DST_H,
             "grip_to_bottom": (GRIP_SIDE[2] if self.style == "side" else TAB[2]) + SRC_H / 2,
             "grip": np.r_[src_xy, TABLE_TOP_Z + SRC_H / 2] + GRIP_SIDE,
-            "app": np.array([1.0, 0.0, 0.0]),
+            "app": APP_SIDE,
             "side_rot": R_SIDE,
             "lip_rel": LIP - GRIP_SIDE,
             # turning about +x by a positive angle brings the mouth to -y (the wrist rolls towards mid-range)

@@ -152,3 +152,42 @@ def test_clean_panda_place_has_no_robot_contact_violation():
     ep = run_episode("place", 1, None, robot="Panda", render=False, audio=False)
     assert any(e["body"] == "pick" and "finger" in e["link"] for e in ep.robot_contacts), ep.robot_contacts
     assert robot_contact_violations("place", ep.robot_contacts) == []
+
+
+@pytest.mark.sim
+def test_clean_baxter_pour_keeps_the_arm_off_the_table():
+    """The side grip pitched down (``envs.pour.SIDE_PITCH_DEG``) lifts Baxter's wrist and forearm off
+    the table; level, both lay on it from the approach on (9-10 N s on the wrist, every seed)."""
+    from fino_sim import run_episode
+
+    ep = run_episode("pour", 0, None, robot="Baxter", render=False, audio=False)
+    assert ep.label == 0, ep.failure_types
+    assert any(e["body"] == "src" and "finger" in e["link"] for e in ep.robot_contacts), ep.robot_contacts
+    assert robot_contact_violations("pour", ep.robot_contacts) == []
+
+
+def test_check_audio_reports_clean_robot_contact_violations():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "bench" / "check_audio.py"
+    spec = importlib.util.spec_from_file_location("check_audio", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def rec(task, mode, seed, viol):
+        return {"task": task, "mode": mode, "seed": seed, "robot": "Baxter", "label": 0, "failure_types": [],
+                "invalid": False, "n_impacts": 5, "peak_dbfs": -20.0, "clipped_samples": 0, "clip_fraction": 0.0,
+                "loudest_300ms_dbfs": -30.0, "loudest_at_s": 1.0, "radiated_energy_j": 1e-7,
+                "dissipated_energy_j": 0.1, "over_budget": False, "robot_contact_violations": viol}
+
+    hit = [{"link": "robot0_right_wrist", "body": "table", "impulse_ns": 9.0, "first_s": 2.0, "last_s": 5.0}]
+    records = [rec("place", "none", 0, []), rec("place", "drop", 0, None),
+               rec("pour", "none", 0, []), rec("pour", "none", 1, hit)]
+    out = mod.format_pairs(records)
+    assert "ok Baxter place/none: robot-contact violations in 0 of 1 clean episodes" in out
+    assert "FAIL Baxter pour/none: robot-contact violations in 1 of 2 clean episodes (seeds [1]: " \
+           "robot0_right_wrist->table)" in out
+    old = dict(records[2])
+    del old["robot_contact_violations"]
+    assert "Baxter pour/none: robot contacts not logged" in mod.format_pairs([records[0], old])
