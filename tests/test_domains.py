@@ -297,3 +297,40 @@ def test_run_episode_and_validate_job_take_a_domain(tmp_path):
     ep = run_episode("push", 0, robot="Panda", render=False, audio=False, domain=str(f))
     assert ep.config["domain"] == "slow" and ep.randomization["domain"]["draws"]["expert_speed_scale"] == 0.8
     assert ep.label == record["label"] and ep.failure_types == record["failure_types"]
+
+
+# ----------------------------------------------------------------------------- effects, without MuJoCo
+def test_background_sources_are_block_invariant_at_their_level(wav_dir):
+    """The stream asks a source for frames in blocks of any length: the samples must not depend on them.
+    Levels are RMS dBFS within 1.5 dB (set by a constant measured on another seed)."""
+    from fino_sim.sensors.audio import Babble, Recording, Ventilation
+
+    for make in (lambda: Ventilation(np.random.default_rng(1), -50.0, 16000),
+                 lambda: Babble(np.random.default_rng(1), -50.0, 16000),
+                 lambda: Recording(str(wav_dir), 0.0, 0.25, -50.0, 16000)):
+        a, b = make(), make()
+        whole = a(0, 48000)
+        parts = np.concatenate([b(0, 80), b(80, 12000), b(12080, 35920)])
+        assert np.array_equal(whole, parts)
+        rms_db = 20 * np.log10(np.sqrt(np.mean(whole[8000:] ** 2)))
+        assert abs(rms_db + 50.0) < 1.5, rms_db
+        with pytest.raises(ValueError, match="in order"):
+            a(0, 10)
+    rec = Recording(str(wav_dir), 0.0, 0.0, -50.0, 16000)
+    assert rec.file.name == "hvac.wav" and len(rec.x) == 16000        # 1 s at 8 kHz resampled to 16 kHz
+
+
+def test_rgb_effects_identity_and_noise():
+    from fino_sim.envs.base import kelvin_rgb
+    from fino_sim.sensors.camera import RGBEffects
+
+    img = np.full((16, 16, 3), 100, np.uint8)
+    assert RGBEffects().apply(img, np.random.default_rng(0)) is img
+    brighter = RGBEffects(exposure_ev=1.0).apply(img, np.random.default_rng(0))
+    assert (brighter == 200).all()
+    noisy = RGBEffects(read=3.0, shot=0.001).apply(img, np.random.default_rng(0))
+    assert 1.0 < noisy.astype(float).std() < 10.0 and abs(noisy.astype(float).mean() - 100) < 2
+    assert np.array_equal(noisy, RGBEffects(read=3.0, shot=0.001).apply(img, np.random.default_rng(0)))
+    assert np.array_equal(kelvin_rgb(6500.0), np.ones(3))
+    warm, cold = kelvin_rgb(3500.0), kelvin_rgb(9000.0)
+    assert warm[0] >= warm[1] > warm[2] and cold[2] >= cold[1] > cold[0]

@@ -26,10 +26,15 @@ __all__ = ["AudioConfig", "AudioStream", "RobotSoundLog", "synthesize", "to_int1
 # Added to the stream's own background (room noise, fans, hum, self-noise) before the microphone's band
 # limits, so it goes through the same gain and filters; the dry contact signal, and with it the acoustic
 # energy budget, does not include it.
+import copy
 import math as _math
 from pathlib import Path as _Path
 
 import numpy as _np
+
+
+#: Noise seed of the calibration copies (see :func:`_calibrate`).
+_CALIBRATION_SEED = 12345
 
 
 class _Source:
@@ -57,11 +62,10 @@ def _sos_filter(sos):
     return run
 
 
-def _calibrate(make, fs: int) -> float:
-    """1 / RMS of 4 s of the source ``make(rng)`` builds on a fixed seed: sets levels by an analytic-like constant
-    that does not depend on the episode's own samples or length."""
-    src = make(_np.random.default_rng(12345))
-    x = src(0, 4 * fs)[fs:]
+def _calibrate(src, fs: int) -> float:
+    """1 / RMS of seconds 1-5 of ``src``, a copy of the source with the episode's parameters on fixed noise seeds:
+    the level is then set by a constant that does not depend on the episode's own samples or length."""
+    x = src(0, 5 * fs)[fs:]
     return 1.0 / max(float(_np.sqrt(_np.mean(x * x))), 1e-12)
 
 
@@ -69,19 +73,21 @@ class Ventilation(_Source):
     """Air-handling noise: broadband noise low-passed at ``cutoff_hz`` (a duct's rush) plus the fan's blade-pass
     tone ``blade_hz`` and two harmonics, the tone 10 dB under the noise; ``level_dbfs`` RMS."""
 
-    def __init__(self, rng: _np.random.Generator, level_dbfs: float, fs: int, calibrate: bool = True):
+    def __init__(self, rng: _np.random.Generator, level_dbfs: float, fs: int, _noise_seed=None):
         from scipy import signal
 
         super().__init__()
-        self.rng = _np.random.default_rng(int(rng.integers(2 ** 63 - 1)))
+        twin = copy.deepcopy(rng)          # draws the same parameters again for the calibration copy
+        seed = int(rng.integers(2 ** 63 - 1))
+        self.rng = _np.random.default_rng(seed if _noise_seed is None else _noise_seed)
         self.fs = fs
         self.cutoff_hz = float(rng.uniform(300.0, 900.0))
         self.blade_hz = float(rng.uniform(90.0, 180.0))
         self.phase = rng.uniform(0, 2 * _math.pi, 3)
         self.lp = _sos_filter(signal.butter(2, self.cutoff_hz, btype="lowpass", fs=fs, output="sos"))
         self.scale = 1.0
-        if calibrate:
-            self.scale = _calibrate(lambda r: Ventilation(r, 0.0, fs, calibrate=False), fs)
+        if _noise_seed is None:
+            self.scale = _calibrate(Ventilation(twin, 0.0, fs, _CALIBRATION_SEED), fs)
         self.scale *= 10 ** (level_dbfs / 20)
 
     def render(self, n):
@@ -97,30 +103,33 @@ class Babble(_Source):
     formant-like peak per talker) under a syllabic envelope (noise low-passed at 4 Hz, rectified), summed;
     ``level_dbfs`` RMS."""
 
-    def __init__(self, rng: _np.random.Generator, level_dbfs: float, fs: int, calibrate: bool = True):
+    def __init__(self, rng: _np.random.Generator, level_dbfs: float, fs: int, _noise_seed=None):
         from scipy import signal
 
         super().__init__()
+        twin = copy.deepcopy(rng)          # draws the same parameters again for the calibration copy
         self.fs = fs
         self.n_talkers = int(rng.integers(3, 7))
         self.talkers = []
-        for _ in range(self.n_talkers):
-            r = _np.random.default_rng(int(rng.integers(2 ** 63 - 1)))
+        for k in range(self.n_talkers):
+            seed = int(rng.integers(2 ** 63 - 1))
+            r = _np.random.default_rng(seed if _noise_seed is None else [_noise_seed, k])
             f0 = float(rng.uniform(400.0, 1400.0))
             sos = _np.vstack([signal.butter(2, (200.0, 3400.0), btype="bandpass", fs=fs, output="sos"),
                               signal.butter(1, (f0 * 0.7, f0 * 1.4), btype="bandpass", fs=fs, output="sos")])
             env = signal.butter(2, 4.0, btype="lowpass", fs=fs, output="sos")
             self.talkers.append((r, _sos_filter(sos), _sos_filter(env), float(rng.uniform(0.5, 1.0))))
         self.scale = 1.0
-        if calibrate:
-            self.scale = _calibrate(lambda r: Babble(r, 0.0, fs, calibrate=False), fs)
+        if _noise_seed is None:
+            self.scale = _calibrate(Babble(twin, 0.0, fs, _CALIBRATION_SEED), fs)
         self.scale *= 10 ** (level_dbfs / 20)
 
     def render(self, n):
         out = _np.zeros(n)
         for r, voice, env, amp in self.talkers:
-            e = _np.maximum(env(r.standard_normal(n)), 0.0)
-            out += amp * voice(r.standard_normal(n)) * e
+            z = r.standard_normal((n, 2))   # one (envelope, voice) pair per sample: the same whatever n
+            e = _np.maximum(env(z[:, 0]), 0.0)
+            out += amp * voice(z[:, 1]) * e
         return self.scale * out
 
 
