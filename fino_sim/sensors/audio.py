@@ -32,7 +32,6 @@ from pathlib import Path as _Path
 
 import numpy as _np
 
-
 #: Noise seed of the calibration copies (see :func:`_calibrate`).
 _CALIBRATION_SEED = 12345
 
