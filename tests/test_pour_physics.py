@@ -78,3 +78,24 @@ def test_standing_walls_skip_the_table_and_tipped_ones_meet_it(pour):
         env._apply_physics()
         env.reset(seed=0)
     assert m.opt.tolerance == pour.ROBOT_PHYSICS["Panda"].tolerance and not _collide(m, walls, static).any()
+
+
+def test_panda_pour_collision_carries_level_and_returns_above_the_target():
+    """The collision's carry stays at the injected height from the lift on (lifted to the clean height
+    first, it descended onto the target's rim and pressed it into the table), and the cup rises to the
+    clean height before it returns; the clean plan's path is unchanged by the collision branch."""
+    from envs.pour import LIP, TAB
+    from fino_sim.failures import Injection
+    from fino_sim.policies import pour as policy
+
+    layout = {"tab": np.array([0.0, 0.056, 0.9]), "home": np.array([-0.1, 0.0, 1.1]), "lip_vec": LIP - TAB,
+              "target": np.array([0.0, -0.1, 0.81]), "target_rim": 0.87, "grip_to_bottom": 0.09,
+              "away": np.array([1.0, 0.0])}
+    p = policy.sample_params(np.random.default_rng(0))
+    hit = {w.stage: w for w in policy.plan(layout, p, Injection("collision", -0.04))}
+    clean = {w.stage: w for w in policy.plan(layout, p, None)}
+    low = layout["target_rim"] + layout["grip_to_bottom"] - 0.04
+    assert hit["lift"].pos[2] == pytest.approx(low) and hit["carry"].pos[2] == pytest.approx(low)
+    assert clean["lift"].pos[2] > low + 0.1
+    for stage in ("raise", "return"):
+        assert hit[stage].pos == pytest.approx(clean[stage].pos), stage

@@ -1,8 +1,9 @@
 """Scripted pour: grip the cup, lift, move beside the target cup, tilt it, untilt, put it back.
 
 Two grips: ``plan`` grips a tab from above and tilts the cup about its lip (Panda); ``plan_side``
-grips a side lug with the gripper level and turns the cup with the wrist alone (Baxter, whose
-wrist cannot reach a 120 deg tilt from above; found by an inverse-kinematics search).
+grips a side lug with the gripper pointing forward and 15 deg down, and turns the cup with the wrist
+roll alone (Baxter, whose wrist cannot reach a 120 deg tilt from above; found by an inverse-kinematics
+search).
 """
 from __future__ import annotations
 
@@ -58,8 +59,14 @@ def plan(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
         lip[:2] += layout["away"] * injection.value_m
     angles = np.linspace(0.7, p["tilt"], 7)
     grip_at = [lip - Rotation.from_rotvec(axis * a).apply(lip_vec) for a in angles]
-    carry_z = grip_at[0][2] + 0.03
+    clear_z = grip_at[0][2] + 0.03      # the cup's bottom well above the target's rim
+    carry_z = clear_z
     if mode == "collision":
+        # The collision carries the cup level at the injected height, from the lift to the pour, so the
+        # cup strikes the target's wall side-on and pushes it over the table. Lifted to the clean
+        # height first, the carry descended onto the target's rim and pressed it into the table with
+        # the arm's full stiffness (normal forces up to 275 N, scrapes that clipped the microphone);
+        # after the pour it rises to the clean height and returns there, off the target.
         carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection.value_m
     above_start = np.r_[grip_at[0][:2], carry_z]
     wps = [
@@ -67,7 +74,7 @@ def plan(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
         Waypoint("descend", "approach", tab, r, -1.0, p["slow"], hold=0.1),
         Waypoint("grasp", "manipulate", tab, r, 1.0, p["slow"], hold=p["grip_time"]),
     ]
-    wps += _lift(tab, max(carry_z, grip_at[0][2] + 0.03), r, p, injection)
+    wps += _lift(tab, carry_z if mode == "collision" else clear_z, r, p, injection)
     wps.append(Waypoint("carry", "manipulate", above_start, r, 1.0, p["speed"] * 0.7,
                         event="inject" if mode in ("spill", "collision") else None))
     dt_tilt = p["tilt_time"] / (len(angles) - 1)
@@ -77,8 +84,8 @@ def plan(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
     for a, g in zip(angles[-2::-2], grip_at[-2::-2], strict=True):
         wps.append(Waypoint("untilt", "manipulate", g, down(tilt=a, tilt_axis=axis), 1.0, p["slow"], min_time=0.25))
     wps += [
-        Waypoint("raise", "manipulate", above_start, r, 1.0, p["slow"]),
-        Waypoint("return", "manipulate", np.r_[tab[:2], carry_z], r, 1.0, p["speed"] * 0.7),
+        Waypoint("raise", "manipulate", np.r_[grip_at[0][:2], clear_z], r, 1.0, p["slow"]),
+        Waypoint("return", "manipulate", np.r_[tab[:2], clear_z], r, 1.0, p["speed"] * 0.7),
         Waypoint("lower", "manipulate", tab + [0, 0, 0.004], r, 1.0, p["slow"], hold=0.1),
         Waypoint("release", "manipulate", tab + [0, 0, 0.004], r, -1.0, p["slow"], hold=p["release_time"]),
         Waypoint("withdraw", "retreat", tab + [0, 0, p["above"]], r, -1.0, p["slow"]),
@@ -88,7 +95,7 @@ def plan(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
 
 
 def plan_side(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
-    """Side grip: the roll axis is the gripper's approach axis ``app`` (level), through the lug."""
+    """Side grip: the roll axis is the gripper's approach axis ``app`` (``envs.pour.APP_SIDE``), through the lug."""
     grip, app, r, home = layout["grip"], layout["app"], layout["side_rot"], layout["home"]
     mode = injection.mode if injection else None
     lip_rel = layout["lip_rel"]          # source lip relative to the grip point, cup upright
