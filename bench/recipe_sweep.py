@@ -33,7 +33,8 @@ LOG = "sweep.jsonl"
 
 
 #: the recipe fields every recipe starts from (the published recipe's, with 1024 MFCC windows)
-BASE = dict(lr_schedule="constant", warmup_epochs=0, forget_bias=0.0, class_balance=False, n_windows=1024)
+BASE = dict(lr_schedule="constant", warmup_epochs=0, forget_bias=0.0, class_balance=False, n_windows=1024,
+            feature_norm=False, visual_feature="pool")
 #: the sweep's training options (Table I's epoch cap and patience were 10 and 4)
 OPTIONS = dict(epochs=30, patience=8)
 #: name -> (FinoNetConfig fields over ``FinoNetConfig.small()``'s widths and BASE, TrainOptions fields).
@@ -45,6 +46,9 @@ RECIPES = {
     "norm-w1024": ({}, OPTIONS),
     "norm-w1024-flat": (dict(visual_feature="flatten"), OPTIONS),
     "norm-w1024-long": ({}, dict(epochs=50, patience=15)),
+    "fnorm": (dict(feature_norm=True), OPTIONS),
+    "fnorm-flat": (dict(feature_norm=True, visual_feature="flatten"), OPTIONS),
+    "fnorm-flat-long": (dict(feature_norm=True, visual_feature="flatten"), dict(epochs=60, patience=15)),
     "cosine": (dict(lr_schedule="cosine", warmup_epochs=2), OPTIONS),
     "cosine-fb": (dict(lr_schedule="cosine", warmup_epochs=2, forget_bias=1.0), OPTIONS),
     "cosine-fb-bal": (dict(lr_schedule="cosine", warmup_epochs=2, forget_bias=1.0, class_balance=True), OPTIONS),

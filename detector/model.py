@@ -52,7 +52,8 @@ VARIANT_MODALITIES = {
 VARIANT_DEFAULTS = {"variant": "finonet", "vgg_lstm": 1024}
 #: the training-recipe fields, likewise left out at these defaults (the published recipe: constant learning rate,
 #: no warm-up, unweighted loss, PyTorch's default gate initialisation), so older checkpoints still read
-RECIPE_DEFAULTS = {"lr_schedule": "constant", "warmup_epochs": 0, "class_balance": False, "forget_bias": 0.0}
+RECIPE_DEFAULTS = {"lr_schedule": "constant", "warmup_epochs": 0, "class_balance": False, "forget_bias": 0.0,
+                   "feature_norm": False}
 OPTIONAL_DEFAULTS = {**VARIANT_DEFAULTS, **RECIPE_DEFAULTS}
 LR_SCHEDULES = ("constant", "cosine")
 _SHORT = {"rgb": "RGB", "depth": "D", "audio": "A"}
@@ -138,11 +139,12 @@ class FinoNetConfig:
     vgg_lstm: int = 1024
     # training recipe: the learning rate's schedule over the run's epoch cap after a linear warm-up, the loss
     # weighted by inverse class frequency of the training split, a constant added to each convLSTM's
-    # forget-gate bias at initialisation
+    # forget-gate bias at initialisation, a batch norm on the visual feature before fusion
     lr_schedule: str = "constant"
     warmup_epochs: int = 0
     class_balance: bool = False
     forget_bias: float = 0.0
+    feature_norm: bool = False
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -180,8 +182,9 @@ class FinoNetConfig:
             raise ValueError(f"FinoNetConfig.lr_schedule must be one of {', '.join(LR_SCHEDULES)}, "
                              f"got {self.lr_schedule!r}")
         _check_int("warmup_epochs", self.warmup_epochs, minimum=0)
-        if not isinstance(self.class_balance, bool):
-            raise ValueError(f"FinoNetConfig.class_balance must be True or False, got {self.class_balance!r}")
+        for name in ("class_balance", "feature_norm"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"FinoNetConfig.{name} must be True or False, got {getattr(self, name)!r}")
         _check_number("forget_bias", self.forget_bias, -10.0, 10.0)
         if self.variant not in VARIANTS:
             raise ValueError(f"FinoNetConfig.variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
@@ -206,9 +209,9 @@ class FinoNetConfig:
 
     @classmethod
     def small(cls) -> "FinoNetConfig":
-        """A CPU-sized FINO-Net: 64x64 frames, filters 8/16/16, the last hidden state pooled to 16 features, audio
-        filters 16/16 on the paper's kernels over 1024 windows, a fused FC 64 wide; dropout 0.1, Adam lr 3e-3
-        (constant), batch 8.
+        """A CPU-sized FINO-Net: 64x64 frames, filters 8/16/16, the last hidden state flattened (16 x 4 x 4 = 256
+        features) and batch-normalised, audio filters 16/16 on the paper's kernels over 1024 windows, a fused FC
+        64 wide; dropout 0.1, Adam lr 3e-3 (constant), batch 8.
 
         Widths, dropout and lr were chosen on 80 Panda episodes (place and put_on, drop vs clean; 12 epochs):
         dropout 0.4 left the training loss near 0.7 (lr 1e-3) or reached test F1 0.72 (lr 3e-3); dropout 0.1 with
@@ -221,9 +224,9 @@ class FinoNetConfig:
         dropout 0.3 or lr 1e-3 scored 65.7-74.4 / 68.4-74.4, so the schedule stays constant and those fields
         stay at their defaults.
         """
-        return cls(name="small", image_size=64, vision_filters=(8, 16, 16), visual_feature="pool",
-                   n_windows=1024, audio_filters=(16, 16), audio_fc=16, fusion_width=64, dropout=0.1, lr=3e-3,
-                   batch_size=8)
+        return cls(name="small", image_size=64, vision_filters=(8, 16, 16), visual_feature="flatten",
+                   feature_norm=True, n_windows=1024, audio_filters=(16, 16), audio_fc=16, fusion_width=64,
+                   dropout=0.1, lr=3e-3, batch_size=8)
 
     @classmethod
     def named(cls, name: str) -> "FinoNetConfig":
@@ -360,7 +363,11 @@ class VisionBlock(nn.Module):
 
 
 class VisionBranch(nn.Module):
-    """Three (by default) :class:`VisionBlock`; the feature is the last block's hidden state at the last time step."""
+    """Three (by default) :class:`VisionBlock`; the feature is the last block's hidden state at the last time step,
+    with ``cfg.feature_norm`` batch-normalised per feature: the convLSTMs' output varies across episodes by about
+    a tenth of what their input does (``bench/vision_spread.py``), and the fusion layer then starts from features
+    that barely differ between episodes.
+    """
 
     def __init__(self, in_channels: int, cfg: FinoNetConfig):
         super().__init__()
@@ -369,12 +376,13 @@ class VisionBranch(nn.Module):
         self.blocks = nn.ModuleList(VisionBlock(chans[i], chans[i + 1], cfg, first=i == 0, last=i == n - 1)
                                     for i in range(n))
         self.pool = cfg.visual_feature == "pool"
+        self.feature_norm = nn.BatchNorm1d(cfg.vision_features()) if cfg.feature_norm else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for block in self.blocks:
             x = block(x)
         last = x[:, -1]
-        return last.mean(dim=(2, 3)) if self.pool else last.flatten(1)
+        return self.feature_norm(last.mean(dim=(2, 3)) if self.pool else last.flatten(1))
 
 
 class AudioBranch(nn.Module):

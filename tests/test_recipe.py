@@ -256,5 +256,26 @@ def test_the_small_config_is_the_recipe_the_sweep_chose():
     spec = importlib.util.spec_from_file_location("recipe_sweep", path)
     sweep = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(sweep)
-    assert sweep.recipe_config("norm-w1024") == FinoNetConfig.small()      # docs/detector.md says so
+    assert sweep.recipe_config("fnorm-flat") == FinoNetConfig.small()      # docs/detector.md says so
+    assert sweep.recipe_config("norm-w1024").feature_norm is False          # the recipes before it stay as run
     assert sweep.recipe_config("published").n_windows == 3500
+
+
+def test_feature_norm_standardises_the_visual_feature_and_leaves_old_configs_alone(tmp_path):
+    cfg = FinoNetConfig(**{**TINY.to_dict(), "feature_norm": True, "visual_feature": "flatten"})
+    model = FinoNet(cfg, ("rgb", "depth"))
+    norm = model.vision.feature_norm
+    assert isinstance(norm, torch.nn.BatchNorm1d) and norm.num_features == cfg.vision_features()
+    torch.manual_seed(0)
+    x = torch.rand(6, cfg.n_frames, 4, cfg.image_size, cfg.image_size)
+    model.train()
+    feat = model.vision(x)
+    # batch norm in train mode: every feature has mean 0 and (biased) std 1 over the batch, up to its epsilon
+    assert torch.allclose(feat.mean(0), torch.zeros(feat.shape[1]), atol=1e-5)
+    assert torch.allclose(feat.std(0, unbiased=False)[feat.std(0) > 1e-3], torch.tensor(1.0), atol=1e-2)
+    with pytest.raises(ValueError, match="feature_norm must be True or False"):
+        FinoNetConfig(**{**TINY.to_dict(), "feature_norm": 1})
+    # off (the default): no parameter is added and the config dict does not name the field
+    plain = FinoNet(TINY, ("rgb", "depth"))
+    assert "feature_norm" not in TINY.to_dict() and not any("feature_norm" in k for k in plain.state_dict())
+    assert cfg.to_dict()["feature_norm"] is True and FinoNetConfig.from_dict(cfg.to_dict()) == cfg

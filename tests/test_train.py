@@ -317,5 +317,7 @@ def test_train_and_finetune_commands(data, real, tmp_path, capsys):
 
 def test_small_config_reads_64_pixel_frames():
     small = FinoNetConfig.small()
-    assert small.image_size == 64 and small.visual_feature == "pool" and preprocess_for(small).image_size == 64
-    assert replace(small, image_size=48).fused_size() == small.fused_size()        # pooled: size-independent
+    assert small.image_size == 64 and small.visual_feature == "flatten" and preprocess_for(small).image_size == 64
+    assert small.vision_sizes()[-1] == 4 and small.fused_size() == 16 * 4 * 4 + 16     # flattened 16 x 4 x 4 map
+    pooled = replace(small, visual_feature="pool")
+    assert replace(pooled, image_size=48).fused_size() == pooled.fused_size() == 16 + 16  # pooled: size-independent

@@ -210,7 +210,8 @@ def test_variant_configs_names_and_checkpoints(tmp_path):
     assert FinoNetConfig.from_dict(small.to_dict()) == small
     f = replace(small, variant="pretrained")
     assert f.to_dict()["variant"] == "pretrained" and FinoNetConfig.from_dict(f.to_dict()) == f
-    assert f.fused_size(("rgb", "depth", "audio")) == 2 * 16 + 16 and f.fused_size(("rgb", "audio")) == 16 + 16
+    feat = small.vision_features()
+    assert f.fused_size(("rgb", "depth", "audio")) == 2 * feat + 16 and f.fused_size(("rgb", "audio")) == feat + 16
     v = replace(small, variant="vgg")
     assert v.fused_size(("rgb", "depth", "audio")) == 1024 + 16
     with pytest.raises(ValueError, match="too small for VGG16's five max-pools"):
