@@ -86,9 +86,9 @@ def test_draws_are_the_same_sequence_for_every_domain():
 def test_user_toml_and_json_start_from_a_preset(tmp_path):
     t = tmp_path / "lab.toml"
     t.write_text('base = "randomized"\nrt60_s = [0.3, 0.4]\nrobot_rgb = [[0.1, 0.1, 0.1], [0.2, 0.2, 0.2]]\n'
-                 'table_texture = ["wood"]\n')
+                 'table_texture = ["wood"]\nbabble_dbfs = "off"\n')
     d = load_domain(str(t))
-    assert d.name == "lab" and d.rt60_s == (0.3, 0.4) and d.table_texture == ("wood",)
+    assert d.name == "lab" and d.rt60_s == (0.3, 0.4) and d.table_texture == ("wood",) and d.babble_dbfs is None
     assert d.robot_rgb == ((0.1, 0.1, 0.1), (0.2, 0.2, 0.2)) and d.light_count == RANDOMIZED.light_count
     j = tmp_path / "lab.json"
     j.write_text(json.dumps({"base": "failure", "name": "quiet", "mic_gain_db": [-6, -5]}))

@@ -4,9 +4,9 @@ Field kinds (each field's ``metadata["kind"]``):
 
 * ``range``: ``(lo, hi)`` with ``lo <= hi`` inside the field's ``bounds``; drawn uniformly per episode
   (``lo == hi`` is that value every episode).
-* ``optional_range``: a ``range`` or None (the effect is off).
+* ``optional_range``: a ``range`` or None / ``"off"`` (the effect is off).
 * ``choice``: a non-empty tuple of values from the field's ``choices``; one is drawn per episode.
-* ``rgb_box``: None (the model's own colours) or ``((r, g, b), (r, g, b))``, the low and high corners
+* ``rgb_box``: None / ``"off"`` (the model's own colours) or ``((r, g, b), (r, g, b))``, the low and high corners
   of a colour box in [0, 1], drawn uniformly per channel.
 * ``path``: None or a folder (of WAV files).
 
@@ -190,12 +190,12 @@ def _check(source: str, f, v):
     kind, doc, (lo_b, hi_b), choices = f.metadata["kind"], f.metadata["doc"], f.metadata["bounds"], \
         f.metadata["choices"]
     where = f"{source}: field {f.name!r} ({doc})"
-    if kind == "optional_range" and v is None:
-        return None
+    if kind in ("optional_range", "rgb_box") and (v is None or v == "off"):
+        return None     # "off": TOML has no null
     if kind in ("range", "optional_range"):
         if not isinstance(v, (list, tuple)) or len(v) != 2 or not all(_number(x) for x in v):
-            raise DomainError(f"{where} must be [lo, hi], two numbers{' or null (off)' * (kind != 'range')}, "
-                              f"got {v!r}")
+            off = ', or "off"' if kind != "range" else ""
+            raise DomainError(f"{where} must be [lo, hi], two numbers{off}, got {v!r}")
         lo, hi = float(v[0]), float(v[1])
         if not lo <= hi:
             raise DomainError(f"{where} must have lo <= hi, got {v!r}")
@@ -216,14 +216,12 @@ def _check(source: str, f, v):
                 out.append(x)
         return tuple(out)
     if kind == "rgb_box":
-        if v is None:
-            return None
         ok = (isinstance(v, (list, tuple)) and len(v) == 2
               and all(isinstance(c, (list, tuple)) and len(c) == 3 and all(_number(x) and 0 <= x <= 1 for x in c)
                       for c in v))
         if not ok:
-            raise DomainError(f"{where} must be null or [[r, g, b], [r, g, b]] (low and high corners, each in "
-                              f"[0, 1]), got {v!r}")
+            raise DomainError(f"{where} must be \"off\" (the model's own colours) or [[r, g, b], [r, g, b]] (low "
+                              f"and high corners, each in [0, 1]), got {v!r}")
         lo, hi = (tuple(float(x) for x in c) for c in v)
         if not all(a <= b for a, b in zip(lo, hi, strict=True)):
             raise DomainError(f"{where}: the low corner must be <= the high corner per channel, got {v!r}")
