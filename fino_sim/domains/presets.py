@@ -17,7 +17,8 @@ lies outside ``randomized``, so that a detector pretrained on ``randomized`` mee
   and the distant babble (-50..-45 dBFS, louder than ``randomized``'s at most -55 dBFS);
 * every other field of ``shifted`` lies inside or overlaps ``randomized``'s range (coverage).
 
-Physics and expert ranges of ``shifted`` stay close to ``failure``'s (objects 5-12 % lighter and 5-12 %
+``shifted``'s light scale and exposure sit just above ``failure``'s: higher, its two or three lights turn light
+objects white (the first contact sheets, docs/domains.md). Physics and expert ranges of ``shifted`` stay close to ``failure``'s (objects 5-12 % lighter and 5-12 %
 grippier, the expert 5-15 % slower): its labels must stay outcomes (``fino-sim validate --domain shifted``).
 """
 from __future__ import annotations
@@ -50,7 +51,7 @@ RANDOMIZED = Domain(
 
 SHIFTED = Domain(
     name="shifted", source="preset shifted",
-    table_tint=(0.025, 0.05), light_scale=(1.17, 1.3), light_offset_m=(0.32, 0.45),
+    table_tint=(0.025, 0.05), light_scale=(1.16, 1.22), light_offset_m=(0.32, 0.45),
     object_mass_scale=(0.88, 0.95), object_friction_scale=(1.05, 1.12), expert_speed_scale=(0.85, 0.95),
     table_rgb=((0.12, 0.42, 0.42), (0.2, 0.55, 0.55)),               # visual, outside randomized: teal cloth
     table_texture=("cloth", "gradient"),                             # visual, outside randomized
@@ -59,7 +60,7 @@ SHIFTED = Domain(
     light_count=(2, 3), light_tilt_deg=(10.0, 20.0), light_temperature_k=(4000.0, 5000.0),
     shadows=(True,),
     camera_pos_sigma_m=(0.012, 0.018), camera_rot_sigma_deg=(1.2, 1.8), camera_fov_scale=(1.02, 1.06),
-    exposure_ev=(0.1, 0.3), white_balance=(1.05, 1.12),
+    exposure_ev=(0.05, 0.15), white_balance=(1.05, 1.12),
     robot_rgb=((0.12, 0.12, 0.13), (0.22, 0.22, 0.24)),              # visual, outside randomized: dark grey
     gripper_rgb=((0.08, 0.08, 0.08), (0.16, 0.16, 0.17)),            # visual, outside randomized
     robot_finish=("satin", "glossy"),
