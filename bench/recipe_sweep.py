@@ -49,6 +49,8 @@ RECIPES = {
     "fnorm": (dict(feature_norm=True), OPTIONS),
     "fnorm-flat": (dict(feature_norm=True, visual_feature="flatten"), OPTIONS),
     "fnorm-flat-long": (dict(feature_norm=True, visual_feature="flatten"), dict(epochs=60, patience=15)),
+    "fnorm-flat-long-half": (dict(feature_norm=True, visual_feature="flatten"),
+                             dict(epochs=60, patience=15, train_episodes=59)),
     "cosine": (dict(lr_schedule="cosine", warmup_epochs=2), OPTIONS),
     "cosine-fb": (dict(lr_schedule="cosine", warmup_epochs=2, forget_bias=1.0), OPTIONS),
     "cosine-fb-bal": (dict(lr_schedule="cosine", warmup_epochs=2, forget_bias=1.0, class_balance=True), OPTIONS),

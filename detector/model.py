@@ -222,7 +222,9 @@ class FinoNetConfig:
         30 s; a longer clip keeps its last 32.8 s) scored 80.7 / 74.4 against 71.0 / - for 3500 at a fifth of
         the audio step time; a 2-epoch warm-up with a cosine decay, a forget-gate bias of +1, class-balanced loss,
         dropout 0.3 or lr 1e-3 scored 65.7-74.4 / 68.4-74.4, so the schedule stays constant and those fields
-        stay at their defaults.
+        stay at their defaults. The visual feature was chosen on FINO-Net-RGB-D's validation F1 (seeds 0 and 2):
+        the pooled feature scored 51.7 / 36.0 (seed 2 at chance), pooled and batch-normalised - / 66.2,
+        flattened 256 features - / 76.2, flattened and batch-normalised 81.0 / 85.7.
         """
         return cls(name="small", image_size=64, vision_filters=(8, 16, 16), visual_feature="flatten",
                    feature_norm=True, n_windows=1024, audio_filters=(16, 16), audio_fc=16, fusion_width=64,
