@@ -88,8 +88,9 @@ class TrainOptions:
     modalities: tuple[str, ...] = MODALITIES
     config: Any = "small"                        # a FinoNetConfig or its name (train); ignored when fine-tuning
     tasks: Any = "all"
-    epochs: int = 50
-    patience: int = 10                           # epochs without a better validation score before stopping
+    # the recipe sweep's cap and patience (docs/detector.md): visual rows' best epochs came as late as 55
+    epochs: int = 60
+    patience: int = 15                           # epochs without a better validation score before stopping
     batch_size: Optional[int] = None             # None: the config's
     lr: Optional[float] = None                   # None: the config's
     num_workers: int = 0

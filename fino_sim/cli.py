@@ -213,8 +213,9 @@ def _add_domain_option(p: argparse.ArgumentParser) -> None:
 def _add_training_options(p: argparse.ArgumentParser, tasks_help: str) -> None:
     p.add_argument("--data", required=True, help="dataset folder in the FAILURE layout (generated or real)")
     p.add_argument("--out", required=True, help="run folder (best.pt, last.pt, train_log.jsonl, metrics.json)")
-    p.add_argument("--epochs", type=int, default=50, help="most epochs to train")
-    p.add_argument("--patience", type=int, default=10, help="stop after this many epochs without a better val F1")
+    # TrainOptions' defaults (not imported here: that would load torch for every verb)
+    p.add_argument("--epochs", type=int, default=60, help="most epochs to train")
+    p.add_argument("--patience", type=int, default=15, help="stop after this many epochs without a better val F1")
     p.add_argument("--tasks", default="all", help=tasks_help)
     p.add_argument("--batch-size", type=int, default=None, help="batch size (default: the config's)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's)")

@@ -262,20 +262,33 @@ def test_the_small_config_is_the_recipe_the_sweep_chose():
 
 
 def test_feature_norm_standardises_the_visual_feature_and_leaves_old_configs_alone(tmp_path):
-    cfg = FinoNetConfig(**{**TINY.to_dict(), "feature_norm": True, "visual_feature": "flatten"})
+    # no dropout, so that two train-mode passes see the same activations
+    cfg = FinoNetConfig(**{**TINY.to_dict(), "feature_norm": True, "visual_feature": "flatten", "dropout": 0.0})
+    torch.manual_seed(0)
     model = FinoNet(cfg, ("rgb", "depth"))
     norm = model.vision.feature_norm
     assert isinstance(norm, torch.nn.BatchNorm1d) and norm.num_features == cfg.vision_features()
-    torch.manual_seed(0)
     x = torch.rand(6, cfg.n_frames, 4, cfg.image_size, cfg.image_size)
     model.train()
-    feat = model.vision(x)
-    # batch norm in train mode: every feature has mean 0 and (biased) std 1 over the batch, up to its epsilon
-    assert torch.allclose(feat.mean(0), torch.zeros(feat.shape[1]), atol=1e-5)
-    assert torch.allclose(feat.std(0, unbiased=False)[feat.std(0) > 1e-3], torch.tensor(1.0), atol=1e-2)
+    with torch.no_grad():
+        feat = model.vision(x)
+        model.vision.feature_norm = torch.nn.Identity()
+        raw = model.vision(x)
+    # batch norm in train mode at initialisation: each feature minus its batch mean over sqrt(batch variance + eps)
+    want = (raw - raw.mean(0)) / torch.sqrt(raw.var(0, unbiased=False) + norm.eps)
+    assert torch.allclose(feat, want, atol=1e-4)
+    assert raw.std(0).mean() < 0.1 * feat.std(0).mean()        # the raw convLSTM feature barely varies
     with pytest.raises(ValueError, match="feature_norm must be True or False"):
         FinoNetConfig(**{**TINY.to_dict(), "feature_norm": 1})
     # off (the default): no parameter is added and the config dict does not name the field
     plain = FinoNet(TINY, ("rgb", "depth"))
     assert "feature_norm" not in TINY.to_dict() and not any("feature_norm" in k for k in plain.state_dict())
     assert cfg.to_dict()["feature_norm"] is True and FinoNetConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_train_s_command_line_defaults_are_the_recipe_s_cap_and_patience():
+    from fino_sim.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--data", "d", "--out", "o"])
+    opts = TrainOptions(data="d", out="o")
+    assert (args.epochs, args.patience) == (opts.epochs, opts.patience) == (60, 15)
