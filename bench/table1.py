@@ -19,6 +19,10 @@ Experiments (``--experiments``, default all three):
 3. ``curve``: FINO-Net-RGB-D-A trained on ``--n-train`` episodes (e.g. 100, 250, 500, all) of the train split,
    each a subset drawn with the run's seed (nested: a smaller subset lies in a larger one); val and test are whole.
 
+Beside them the report gives each row's best epoch scored on its own training split in eval mode (does it fit?)
+and its best epochs, and FINO-Net-RGB-D-A's and audio-energy's recall per task and failure type (which failures
+are hard, and which a trivial cue gives away).
+
 Every run is ``fino_sim.detector.train.run``: the epoch is chosen on the validation split only (best val F1),
 and the test split is scored once with that epoch's model. Each finished (variant, modalities, seed, n_train)
 run appends one JSON line to ``<out>/table1.jsonl``; a rerun skips the runs it finds there and resumes a run
@@ -54,6 +58,8 @@ LOG = "table1.jsonl"
 #: settings that change what a run computes: a log written with others is not resumed
 RESULT_SETTINGS = ("data", "config", "epochs", "patience", "tasks", "batch_size", "lr", "vgg_weights")
 METRIC_KEYS = ("n", "precision", "recall", "f1", "accuracy", "auroc")
+#: the model whose recall per failure type the report lists beside audio-energy's
+BY_TYPE_MODEL = "FINO-Net-RGB-D-A"
 
 
 @dataclass
@@ -68,8 +74,8 @@ class Table1Config:
     image_size: Optional[int] = None
     frames: Optional[tuple[int, int]] = None
     seeds: tuple[int, ...] = (0, 1, 2)
-    epochs: int = 30
-    patience: int = 8
+    epochs: int = 60                    # the recipe sweep's cap and patience (docs/detector.md)
+    patience: int = 15
     rows: tuple[str, ...] = ("finonet",)
     experiments: tuple[str, ...] = EXPERIMENTS
     finonet_modalities: tuple[tuple[str, ...], ...] = FINONET_MODALITIES
@@ -253,13 +259,36 @@ def pour_subsets(preds: Sequence[dict], types: dict, threshold: float = 0.5) -> 
     return out
 
 
+def type_recall(preds: Sequence[dict], types: dict, threshold: float = 0.5) -> dict:
+    """Per task: for each failure type, how many test failures carry it and the share called failures
+    (``recall``); for ``success``, how many successes and the share called failures (``false_alarm``). A failure
+    with two types counts for both; one without a recorded type counts as ``unknown``."""
+    out: dict[str, dict[str, dict]] = {}
+    for p in preds:
+        hit = float(p["score"] >= threshold)
+        names = ("success",) if not p["label"] else (types.get((p["task"], str(p["bag"]))) or ("unknown",))
+        for name in names:
+            d = out.setdefault(p["task"], {}).setdefault(name, {"n": 0, "called": 0.0})
+            d["n"] += 1
+            d["called"] += hit
+    for task in out.values():
+        for name, d in task.items():
+            d["false_alarm" if name == "success" else "recall"] = d.pop("called") / d["n"]
+    return out
+
+
 def summarize(res: dict, types: dict) -> dict:
-    """The figures the tables need from one run's metrics.json."""
+    """The figures the tables need from one run's metrics.json: test metrics beside the majority class, the
+    best epoch's eval-mode training-split F1 (``train``: does it fit?), pour's subsets and recall per failure
+    type."""
     t = res["test"]
+    fit = (res.get("train") or {}).get("overall")
     return {"overall": _pick(t["overall"]), "per_task": {k: _pick(v) for k, v in t["per_task"].items()},
             "majority": {"overall": _pick(t["overall"]["majority"]),
                          "per_task": {k: _pick(v["majority"]) for k, v in t["per_task"].items()}},
-            "pour": pour_subsets(res["test_predictions"], types)}
+            "train": _pick(fit) if fit else None, "best_at_cap": res.get("best_at_cap"),
+            "pour": pour_subsets(res["test_predictions"], types),
+            "by_type": type_recall(res["test_predictions"], types)}
 
 
 def step_times(run_dir: Path, train_n: int, batch_size: int) -> dict:
@@ -299,7 +328,7 @@ def reference_entry(data, tasks, types: dict) -> dict:
         return {"kind": "reference", "detector": det.name, "params": det.params(), "n": 0, "test": None}
     rep = metrics_report([p["label"] for p in preds], [p["score"] for p in preds], [p["task"] for p in preds])
     test = {"overall": _pick(rep["overall"]), "per_task": {k: _pick(v) for k, v in rep["per_task"].items()},
-            "pour": pour_subsets(preds, types)}
+            "pour": pour_subsets(preds, types), "by_type": type_recall(preds, types)}
     return {"kind": "reference", "detector": det.name, "params": det.params(), "n": len(preds), "test": test}
 
 
@@ -427,10 +456,38 @@ def build_report(lines: list[dict], keys: Optional[Sequence[RunKey]] = None) -> 
 
 
 def _row(name: str, entries: list[dict], tasks: list[str], n: Optional[str] = None) -> str:
-    """A table row; ``n``: the seeds column (default: the number of runs; '-' for a reference detector)."""
-    cells = [_fmt([e["overall"][k] for e in entries]) for k in ("precision", "recall", "f1")]
-    cells += [_fmt([e["per_task"].get(t, {}).get("f1") for e in entries]) for t in tasks]
+    """A table row; ``n``: the seeds column (default: the number of runs; '-' for a reference detector). The
+    training-split F1 and the best epochs are the runs' ('-' for a reference or a run logged without them)."""
+    runs = n is None
+    fit = _fmt([(e.get("train") or {}).get("f1") for e in entries]) if runs else "-"
+    best = ", ".join(f"{e['best_epoch']}/{e['epochs_run']}" for e in entries) if runs else "-"
+    cells = [fit] + [_fmt([e["overall"][k] for e in entries]) for k in ("precision", "recall", "f1")]
+    cells += [_fmt([e["per_task"].get(t, {}).get("f1") for e in entries]) for t in tasks] + [best]
     return f"| {name} | {len(entries) if n is None else n} | " + " | ".join(cells) + " |"
+
+
+def _type_rows(rep: dict, model: str) -> list[str]:
+    """Section 4: recall per (task, failure type) of ``model``'s whole-split runs and of audio-energy, and the
+    share of successes each calls failures."""
+    es = [e for e in rep["rows"].get(model, []) if e.get("by_type")]
+    ref = (rep["reference"] or {}).get("test") or {}
+    sources = es + ([ref] if ref.get("by_type") else [])
+    if not sources:
+        return []
+    lines = ["", f"## 4. Recall per task and failure type: {model} vs audio-energy (test split)", "",
+             "Failures with two types count under both; `success` rows are the share of successes called "
+             "failures (false alarms).", "",
+             f"| task | type | n | {model} ({len(es)} seeds) | audio-energy |", "|---|---|---|---|---|"]
+    for task in rep["tasks"]:
+        names = sorted({t for src in sources for t in src["by_type"].get(task, {})},
+                       key=lambda t: (t == "success", t))
+        for t in names:
+            d = next(src["by_type"][task][t] for src in sources if t in src["by_type"].get(task, {}))
+            key = "false_alarm" if t == "success" else "recall"
+            mine = _fmt([e["by_type"].get(task, {}).get(t, {}).get(key) for e in es]) if es else "-"
+            theirs = _fmt([ref["by_type"].get(task, {}).get(t, {}).get(key)]) if ref.get("by_type") else "-"
+            lines.append(f"| {task} | {t} | {d['n']} | {mine} | {theirs} |")
+    return lines
 
 
 def _weights_note(rows: dict) -> str:
@@ -454,8 +511,9 @@ def render_markdown(rep: dict) -> str:
     lines += ["## 1. Modality ablation (test split)", ""]
     note = _weights_note(rows)
     lines += [note.rstrip("\n"), ""] if note else []
-    head = "| model | n | precision | recall | F1 | " + " | ".join(f"F1 {t}" for t in tasks) + " |"
-    lines += [head, "|" + "---|" * (4 + len(tasks) + 1)]
+    head = ("| model | n | train F1 | precision | recall | F1 | " + " | ".join(f"F1 {t}" for t in tasks)
+            + " | best epoch / run |")
+    lines += [head, "|" + "---|" * (6 + len(tasks))]
     lines += [_row(name, es, tasks) for name, es in rows.items()]
     if rows:
         first = next(iter(rows.values()))[0]
@@ -485,6 +543,7 @@ def render_markdown(rep: dict) -> str:
         m, _s, _k = _ms([e["step"]["compute_ms"] for e in es])
         lines.append(f"| {label} | {len(es)} | {_fmt([e['val_f1'] for e in es])} | "
                      f"{_fmt([e['overall']['f1'] for e in es])} | {'-' if m is None else f'{m:.0f}'} |")
+    lines += _type_rows(rep, BY_TYPE_MODEL)
     lines += ["", "## Cost per training step (this machine, from the runs' train logs)", "",
               "| model | ms / step compute | ms / step with data | epochs run |", "|---|---|---|---|"]
     for name, es in rows.items():
@@ -672,8 +731,8 @@ def main(argv=None) -> int:
         q.add_argument("--image-size", type=int, default=None, help="override the config's image size")
         q.add_argument("--frames", type=_frames, default=None, help="N_FIRST,N_LAST frames (default: the config's)")
         q.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    r.add_argument("--epochs", type=int, default=30)
-    r.add_argument("--patience", type=int, default=8)
+    r.add_argument("--epochs", type=int, default=Table1Config.epochs)
+    r.add_argument("--patience", type=int, default=Table1Config.patience)
     r.add_argument("--tasks", default="all")
     r.add_argument("--progress", action="store_true", help="a progress bar per run")
     r.add_argument("--workers", type=int, default=1,

@@ -83,6 +83,19 @@ def test_pour_subsets_count_spills_successes_and_other_failures():
     assert T.pour_subsets(preds[-1:], types) is None
 
 
+def test_type_recall_counts_each_failure_type_and_false_alarms_per_task():
+    preds = [{"task": "pour", "bag": "1", "label": 1, "score": 0.9},     # spill caught
+             {"task": "pour", "bag": "2", "label": 1, "score": 0.2},     # spill and drop, missed: counts for both
+             {"task": "pour", "bag": "3", "label": 0, "score": 0.7},     # false alarm
+             {"task": "pour", "bag": "4", "label": 0, "score": 0.1},
+             {"task": "place", "bag": "1", "label": 1, "score": 0.6}]    # no recorded type
+    types = {("pour", "1"): ("spill",), ("pour", "2"): ("spill", "drop")}
+    r = T.type_recall(preds, types)
+    assert r["pour"]["spill"] == {"n": 2, "recall": 0.5} and r["pour"]["drop"] == {"n": 1, "recall": 0.0}
+    assert r["pour"]["success"] == {"n": 2, "false_alarm": 0.5}
+    assert r["place"] == {"unknown": {"n": 1, "recall": 1.0}}
+
+
 def test_log_drops_a_cut_line_and_formats_mean_std(tmp_path):
     path = tmp_path / "log.jsonl"
     T.append_log(path, {"kind": "settings"})
@@ -124,13 +137,15 @@ def test_table1_end_to_end_resumes_and_refuses_other_settings(tmp_path):
         # pour's 4 test episodes: 2 successes and 2 failures, each a spill or (one in three bags) a drop
         p = e["pour"]
         assert p["n_success"] == 2 and p["n_spill"] + p["n_other_failure"] == 2
+        assert e["by_type"]["pour"]["success"]["n"] == 2 and 0.0 <= e["train"]["f1"] <= 1.0
     ref = lines[1]
     assert ref["detector"] == "audio-energy" and ref["n"] == 8 and ref["test"]["pour"]["n_success"] == 2
     assert set(rep["rows"]) == {"FINO-Net-RGB"} and set(rep["curve"]) == {4, None}
 
     md = (out / "table1.md").read_text()
     for text in ("| FINO-Net-RGB | 2 |", "| majority class | - |", "audio-energy (-33 dBFS)", "F1 spill vs success",
-                 "## 3. Learning curve: FINO-Net-RGB vs", "| 4 | 2 |", "| 12 (all) | 2 |", " ± "):
+                 "## 3. Learning curve: FINO-Net-RGB vs", "| 4 | 2 |", "| 12 (all) | 2 |", " ± ",
+                 "## 4. Recall per task and failure type", "| pour | success | 2 | - |", "train F1"):
         assert text in md, text
     assert (out / "table1.png").stat().st_size > 1000
 
