@@ -24,8 +24,10 @@ MODS = ("rgb", "depth")
 #: name -> (FinoNetConfig fields over small(), normalise the inputs)
 VARIANTS = {
     "small": ({}, True),
+    "pooled": (dict(visual_feature="pool", feature_norm=False), True),     # small's visual feature before the sweep
+    "pooled-fnorm": (dict(visual_feature="pool"), True),
+    "flat-nofnorm": (dict(feature_norm=False), True),
     "dropout0": (dict(dropout=0.0), True),
-    "flatten": (dict(visual_feature="flatten"), True),
     "lr1e-3": (dict(lr=1e-3), True),
     "nobn": (dict(batch_norm=False), True),
     "fb1": (dict(forget_bias=1.0), True),
