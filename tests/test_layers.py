@@ -42,7 +42,7 @@ def package_dirs() -> dict[str, str]:
 
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("base", ("fino_sim.tasks", "fino_sim.config", "fino_sim._logging", "fino_sim.metrics", "fino_sim.seeds",
-              "fino_sim.assets")),
+              "fino_sim.assets", "fino_sim.domains")),
     ("sensors", ("fino_sim.sensors",)),
     ("experts", ("fino_sim.failures", "fino_sim.policies")),
     ("envs", ("fino_sim.envs",)),
