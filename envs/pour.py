@@ -27,8 +27,8 @@ GRIP_STYLE = {"Panda": "top", "Baxter": "side"}
 GRIP_SIDE = np.array([-(SRC_R + 0.025), 0.0, LUG_Z])
 #: Side grip: how far the gripper points down from level (about world y). Level, Baxter's wrist
 #: (a 6 cm radius cylinder 14-30 cm behind the fingertips) and lower forearm (34 cm behind) hang 1 cm
-#: into the table at the lug's height; pitched by 15 deg the wrist's lowest edge clears it by ~3 cm and
-#: the forearm by ~9 cm (``runs/audio_budget/pour_clearance.py`` measures the clearance per stage).
+#: into the table at the lug's height; pitched by 15 deg the wrist's lowest edge stays 2.7 cm above it
+#: and the forearm more than 6 cm (clean seed 0, ``runs/audio_budget/pour_clearance.py``).
 SIDE_PITCH_DEG = 15.0
 #: Side grip: pointing +x (away from the robot) and ``SIDE_PITCH_DEG`` down, fingers closing along y.
 R_SIDE = Rotation.from_rotvec([0.0, np.deg2rad(SIDE_PITCH_DEG), 0.0]) * Rotation.from_matrix(
