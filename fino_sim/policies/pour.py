@@ -62,11 +62,10 @@ def plan(layout: dict, p: dict, injection: Injection | None) -> list[Waypoint]:
     clear_z = grip_at[0][2] + 0.03      # the cup's bottom well above the target's rim
     carry_z = clear_z
     if mode == "collision":
-        # The collision carries the cup level at the injected height, from the lift to the pour, so the
-        # cup strikes the target's wall side-on and pushes it over the table. Lifted to the clean
-        # height first, the carry descended onto the target's rim and pressed it into the table with
-        # the arm's full stiffness (normal forces up to 275 N, scrapes that clipped the microphone);
-        # after the pour it rises to the clean height and returns there, off the target.
+        # Carried level at the injected height from the lift on, the cup strikes the target's wall
+        # side-on and pushes it over the table. A carry descending from the clean height would come
+        # down on the target's rim and press it into the table with the arm's stiffness (hundreds of N
+        # of normal force). After the pour the cup rises to the clean height and returns there.
         carry_z = layout["target_rim"] + layout["grip_to_bottom"] + injection.value_m
     above_start = np.r_[grip_at[0][:2], carry_z]
     wps = [
