@@ -7,7 +7,8 @@ MFCC/clipping checks, and the cost of contact logging and synthesis measured in 
 included) over ``--seeds`` seeds and prints per pair: clipped episodes, episodes over the acoustic
 energy budget, the loudest 300 ms window (median, range), impacts per episode, the acceptance
 checks of the audio levels, and per (robot, task) the clean episodes with a robot-contact violation
-(validate's rule; records without the field are counted as not logged). ``--log FILE`` keeps one JSON line per episode and resumes from it:
+(validate's rule; records without the field are counted as not logged). ``--log FILE`` keeps one
+JSON line per episode and resumes from it:
 
     python bench/check_audio.py --pairs --seeds 20 --robot Panda --log runs/audio_budget/pairs_panda.jsonl
 """
