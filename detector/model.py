@@ -364,6 +364,18 @@ class VisionBlock(nn.Module):
         return self.lstm_dropout(self.lstm(y))
 
 
+class FeatureNorm(nn.BatchNorm1d):
+    """``nn.BatchNorm1d`` over (B, features) that normalises a training batch of one with its running statistics
+    (and leaves them as they are): a batch's own variance needs two samples, and a split whose size leaves one
+    episode over the batch size ends its epoch with such a batch."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training and x.shape[0] == 1:
+            return nn.functional.batch_norm(x, self.running_mean, self.running_var, self.weight, self.bias,
+                                            False, 0.0, self.eps)
+        return super().forward(x)
+
+
 class VisionBranch(nn.Module):
     """Three (by default) :class:`VisionBlock`; the feature is the last block's hidden state at the last time step,
     with ``cfg.feature_norm`` batch-normalised per feature: the convLSTMs' output varies across episodes by about
@@ -378,7 +390,7 @@ class VisionBranch(nn.Module):
         self.blocks = nn.ModuleList(VisionBlock(chans[i], chans[i + 1], cfg, first=i == 0, last=i == n - 1)
                                     for i in range(n))
         self.pool = cfg.visual_feature == "pool"
-        self.feature_norm = nn.BatchNorm1d(cfg.vision_features()) if cfg.feature_norm else nn.Identity()
+        self.feature_norm = FeatureNorm(cfg.vision_features()) if cfg.feature_norm else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for block in self.blocks:

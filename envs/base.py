@@ -61,6 +61,8 @@ class SpeedScaledExpert:
         return params
 
     def __getattr__(self, name):
+        if name == "module":         # not set yet (copy, unpickling): no recursion through this method
+            raise AttributeError(name)
         return getattr(self.module, name)
 
 

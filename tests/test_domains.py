@@ -334,3 +334,12 @@ def test_rgb_effects_identity_and_noise():
     assert np.array_equal(kelvin_rgb(6500.0), np.ones(3))
     warm, cold = kelvin_rgb(3500.0), kelvin_rgb(9000.0)
     assert warm[0] >= warm[1] > warm[2] and cold[2] >= cold[1] > cold[0]
+
+
+def test_an_unreadable_background_wav_names_the_file_and_the_option(tmp_path):
+    from fino_sim.sensors.audio import load_wav
+
+    bad = tmp_path / "hum.wav"
+    bad.write_bytes(b"not a wav")
+    with pytest.raises(ValueError, match=r"--audio-background.*hum\.wav is not a readable WAV"):
+        load_wav(bad, 16000)

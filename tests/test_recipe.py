@@ -278,6 +278,17 @@ def test_feature_norm_standardises_the_visual_feature_and_leaves_old_configs_alo
     want = (raw - raw.mean(0)) / torch.sqrt(raw.var(0, unbiased=False) + norm.eps)
     assert torch.allclose(feat, want, atol=1e-4)
     assert raw.std(0).mean() < 0.1 * feat.std(0).mean()        # the raw convLSTM feature barely varies
+    # a training batch of one (a split of 9 in batches of 8 ends with one) is normalised with the running statistics
+    model.vision.feature_norm = norm
+    running = norm.running_mean.clone()
+    out = model.vision(x[:1])
+    model.fusion(out).sum().backward()
+    assert torch.equal(norm.running_mean, running)
+    with torch.no_grad():
+        model.vision.feature_norm = torch.nn.Identity()
+        one = model.vision(x[:1])
+    want = (one - running) / torch.sqrt(norm.running_var + norm.eps) * norm.weight + norm.bias
+    assert torch.allclose(out, want, atol=1e-5)
     with pytest.raises(ValueError, match="feature_norm must be True or False"):
         FinoNetConfig(**{**TINY.to_dict(), "feature_norm": 1})
     # off (the default): no parameter is added and the config dict does not name the field

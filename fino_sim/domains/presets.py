@@ -18,8 +18,9 @@ lies outside ``randomized``, so that a detector pretrained on ``randomized`` mee
 * every other field of ``shifted`` lies inside or overlaps ``randomized``'s range (coverage).
 
 ``shifted``'s light scale and exposure sit just above ``failure``'s: higher, its two or three lights turn light
-objects white (the first contact sheets, docs/domains.md). Physics and expert ranges of ``shifted`` stay close to ``failure``'s (objects 5-12 % lighter and 5-12 %
-grippier, the expert 5-15 % slower): its labels must stay outcomes (``fino-sim validate --domain shifted``).
+objects white (the first contact sheets, docs/domains.md). Physics and expert ranges of ``shifted`` stay close
+to ``failure``'s (objects 5-12 % lighter and 5-12 % grippier, the expert 5-15 % slower): its labels must stay
+outcomes (``fino-sim validate --domain shifted``).
 """
 from __future__ import annotations
 

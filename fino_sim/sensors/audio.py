@@ -140,7 +140,10 @@ def load_wav(path, fs: int) -> _np.ndarray:
     from scipy import signal
     from scipy.io import wavfile
 
-    rate, x = wavfile.read(str(path))
+    try:
+        rate, x = wavfile.read(str(path))
+    except (ValueError, OSError) as e:
+        raise ValueError(f"background_dir (--audio-background): {path} is not a readable WAV file: {e}") from e
     if _np.issubdtype(x.dtype, _np.integer):
         x = x.astype(_np.float64) / float(_np.iinfo(x.dtype).max)
     x = _np.asarray(x, _np.float64)
@@ -160,12 +163,13 @@ class Recording(_Source):
         super().__init__()
         files = sorted(p for p in _Path(folder).iterdir() if p.suffix.lower() == ".wav")
         if not files:
-            raise ValueError(f"background folder {folder!r} holds no .wav file")
+            raise ValueError(f"background_dir (--audio-background) {folder!r} holds no .wav file")
         self.file = files[min(int(pick * len(files)), len(files) - 1)]
         x = load_wav(self.file, fs)
         rms = float(_np.sqrt(_np.mean(x * x))) if len(x) else 0.0
         if len(x) < fs // 10 or rms <= 0:
-            raise ValueError(f"background recording {self.file} is shorter than 0.1 s or silent")
+            raise ValueError(f"background_dir (--audio-background): recording {self.file} is shorter than 0.1 s "
+                             f"or silent")
         self.x = x * (10 ** (level_dbfs / 20) / rms)
         self.offset = int(offset_u * len(x))
         self.file_rate_hz = fs
