@@ -172,7 +172,6 @@ class Recording(_Source):
                              f"or silent")
         self.x = x * (10 ** (level_dbfs / 20) / rms)
         self.offset = int(offset_u * len(x))
-        self.file_rate_hz = fs
 
     def render(self, n):
         idx = (self.offset + self.k - n + _np.arange(n)) % len(self.x)
